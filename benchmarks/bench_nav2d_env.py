@@ -1,0 +1,126 @@
+"""Batched Nav2D throughput against a straightforward single-env NumPy implementation.
+
+    python benchmarks/bench_nav2d_env.py [--batch 1024] [--steps 2000] [--numpy-steps 100000]
+
+Both run random actions with automatic resets (episodes end at the goal or after 50 steps),
+in the same process, one after the other. The torch env is driven through TorchRL's public
+``step_and_maybe_reset`` (what collectors call), so TorchRL's own per-step work is included.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from collections import deque
+
+import numpy as np
+import torch
+
+from torchrl_simmetric.envs import Nav2DEnv
+
+
+class NumpyNav2D:
+    """One Nav2D world in NumPy, the way one would first write it: same rules as Nav2DEnv."""
+
+    deltas = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]])
+
+    def __init__(self, size=20, num_obstacles=15, min_goal_dist=10, max_steps=50, seed=0):
+        self.size, self.k, self.min_goal_dist, self.max_steps = size, num_obstacles, min_goal_dist, max_steps
+        self.rng = np.random.default_rng(seed)
+
+    def _path_exists(self):
+        seen = np.zeros_like(self.obstacles)
+        queue = deque([tuple(self.pos)])
+        seen[tuple(self.pos)] = True
+        while queue:
+            r, c = queue.popleft()
+            if (r, c) == tuple(self.goal):
+                return True
+            for dr, dc in self.deltas:
+                nr, nc = r + dr, c + dc
+                if 0 <= nr < self.size and 0 <= nc < self.size and not self.obstacles[nr, nc] and not seen[nr, nc]:
+                    seen[nr, nc] = True
+                    queue.append((nr, nc))
+        return False
+
+    def reset(self):
+        while True:
+            self.obstacles = np.zeros((self.size, self.size), dtype=bool)
+            centres = self.rng.integers(0, self.size, (self.k, 2))
+            self.obstacles[centres[:, 0], centres[:, 1]] = True
+            free = np.argwhere(~self.obstacles)
+            self.pos = free[self.rng.integers(len(free))]
+            far = free[np.abs(free - self.pos).sum(-1) >= self.min_goal_dist]
+            if len(far) == 0:
+                continue
+            self.goal = far[self.rng.integers(len(far))]
+            if self._path_exists():
+                break
+        self.t = 0
+        return self._obs()
+
+    def _obs(self):
+        grid = np.zeros((3, self.size, self.size), dtype=np.float32)
+        grid[0] = self.obstacles
+        grid[1, self.pos[0], self.pos[1]] = 1
+        grid[2, self.goal[0], self.goal[1]] = 1
+        return grid * 2 - 1
+
+    def step(self, action):
+        new = self.pos + self.deltas[action]
+        if (new >= 0).all() and (new < self.size).all() and not self.obstacles[new[0], new[1]]:
+            self.pos = new
+        self.t += 1
+        terminated = bool((self.pos == self.goal).all())
+        truncated = self.t >= self.max_steps and not terminated
+        return self._obs(), 0.0 if terminated else -1.0, terminated, truncated
+
+
+def bench_numpy(steps: int) -> float:
+    env = NumpyNav2D()
+    env.reset()
+    actions = np.random.default_rng(1).integers(0, 4, steps)
+    start = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated = env.step(a)
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def bench_torch(batch: int, steps: int, device: str) -> tuple[float, float]:
+    env = Nav2DEnv(batch_size=(batch,), device=device, seed=0)
+    td = env.reset()
+    gen = torch.Generator(device=device).manual_seed(1)
+    actions = torch.randint(0, 4, (steps + 50, batch), generator=gen, device=device)
+    for t in range(50):  # warm-up, and lets episodes desynchronise
+        td.set("action", actions[t])
+        _, td = env.step_and_maybe_reset(td)
+    start = time.perf_counter()
+    episodes = 0
+    for t in range(50, 50 + steps):
+        td.set("action", actions[t])
+        out, td = env.step_and_maybe_reset(td)
+        episodes += int(out.get(("next", "done")).sum())
+    if device != "cpu":
+        torch.cuda.synchronize()
+    elapsed = time.perf_counter() - start
+    return batch * steps / elapsed, episodes / elapsed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--numpy-steps", type=int, default=100_000)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
+    numpy_rate = bench_numpy(args.numpy_steps)
+    torch_rate, resets = bench_torch(args.batch, args.steps, args.device)
+    print(f"numpy single env        : {numpy_rate:12,.0f} env steps/s")
+    print(f"Nav2DEnv batch {args.batch:<8d}: {torch_rate:12,.0f} env steps/s ({resets:,.0f} resets/s)")
+    print(f"speed-up                : {torch_rate / numpy_rate:12.1f} x")
+
+
+if __name__ == "__main__":
+    main()

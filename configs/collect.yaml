@@ -1,0 +1,23 @@
+# Collect an offline epsilon-greedy expert dataset (paper Sec. 5.2, appendix A.1).
+#   python recipes/collect.py env=nav2d num_transitions=1_000_000 epsilon=0.5 out_dir=DIR
+defaults:
+  - _self_
+  - env: nav2d
+  - preset: default
+
+num_transitions: 1_000_000  # paper: 1,000,000 interactions
+epsilon: 0.5                # paper, Nav2D: 0.5 (prob. of a uniform random action)
+num_envs: 1024              # worlds stepped at once by the batched env
+frames_per_batch: 32_768    # transitions per collector batch (memory in flight)
+seed: 0
+device: cpu
+out_dir: outputs/collect/${env.name}_${now:%Y-%m-%d_%H-%M-%S}
+overwrite: false
+progress: true
+
+hydra:
+  run:
+    dir: .          # recipes write their own run folder (out_dir); Hydra adds none
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,8 @@
+# Nav2DEnv constructor arguments (paper Sec. 5.1; authors' released code where the paper is silent).
+name: nav2d
+grid_size: 20
+num_obstacles: 15
+obstacle_diameter: 1   # a d x d square; the released code's diameter=1 paints 2x2 (use 2 for that)
+min_goal_dist: 10
+max_steps: 50
+layout: random         # or: corridor (paper Fig. 4), or any registered layout

@@ -1,0 +1,162 @@
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from tensordict import MemoryMappedTensor
+
+from conftest import python_bfs, python_move
+from torchrl_simmetric.data import DatasetError, collect_dataset, load_dataset, make_dataset_env
+from torchrl_simmetric.data import dataset as dataset_module
+
+ENV = dict(grid_size=10, num_obstacles=6, min_goal_dist=5, max_steps=30)
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "nav2d"
+    collect_dataset(
+        out, env_kwargs=ENV, num_transitions=20_000, epsilon=0.5, num_envs=64,
+        frames_per_batch=2048, seed=0, progress=False,
+    )
+    return out
+
+
+def test_folder_records_env_and_collection(small_dataset):
+    meta = json.loads((small_dataset / "meta.json").read_text())
+    assert meta["num_transitions"] == 20_000
+    assert meta["env"]["kwargs"] == {**ENV, "obstacle_diameter": 1, "layout": "random"}
+    assert meta["collection"]["epsilon"] == 0.5 and meta["collection"]["seed"] == 0
+    env = make_dataset_env(small_dataset, batch_size=(2,), seed=0)
+    assert env.grid_size == 10 and env.max_steps == 30
+    assert not any(p.name.startswith(".") for p in small_dataset.parent.iterdir())
+
+
+def test_loaded_buffer_is_memory_mapped_and_decodes_to_paper_tensors(small_dataset):
+    rb = load_dataset(small_dataset, batch_size=256)
+    assert len(rb) == 20_000
+    assert isinstance(rb.storage._storage.get("action"), MemoryMappedTensor)
+    batch = rb.sample()
+    assert batch["observation"].shape == (256, 3, 10, 10) and batch["observation"].dtype == torch.float32
+    assert batch["next", "observation"].shape == (256, 3, 10, 10)
+    assert batch["action"].dtype == torch.int64 and batch["next", "reward"].dtype == torch.float32
+    for key in ("observation", ("next", "observation")):
+        assert (batch[key][:, 2] == -1).all(), "the goal channel is masked"
+        assert set(batch[key].unique().tolist()) <= {-1.0, 1.0}
+    # The agent channel sits at the stored cells.
+    rows = torch.arange(256)
+    agent, nxt = batch["achieved_goal"], batch["next", "achieved_goal"]
+    assert (batch["observation"][rows, 1, agent[:, 0], agent[:, 1]] == 1).all()
+    assert (batch["next", "observation"][rows, 1, nxt[:, 0], nxt[:, 1]] == 1).all()
+    assert ((batch["observation"][:, 1] > 0).flatten(1).sum(-1) == 1).all()
+
+
+def test_transitions_obey_the_dynamics_and_the_expert_mix(small_dataset):
+    rb = load_dataset(small_dataset)
+    data = rb[torch.arange(3000)]
+    optimal = 0
+    for i in range(3000):
+        obstacles = data["observation"][i, 0].numpy() > 0
+        agent = tuple(data["achieved_goal"][i].tolist())
+        goal = tuple(data["desired_goal"][i].tolist())
+        action = int(data["action"][i])
+        nxt = python_move(obstacles, agent, action)
+        assert nxt == tuple(data["next", "achieved_goal"][i].tolist())
+        reached = nxt == goal
+        assert float(data["next", "reward"][i]) == (0.0 if reached else -1.0)
+        assert bool(data["next", "terminated"][i]) == reached
+        dist = python_bfs(obstacles, goal)
+        optimal += int(dist[nxt] == dist[agent] - 1)
+    # epsilon = 0.5: half expert steps (always optimal) plus random steps that happen to be
+    # optimal (1 to 2 of the 4 directions), so the optimal share lies well inside (0.55, 0.8).
+    share = optimal / 3000
+    assert 0.55 < share < 0.8, share
+
+
+def test_episodes_are_consistent(small_dataset):
+    rb = load_dataset(small_dataset)
+    data = rb[torch.arange(20_000)]
+    episode = data["episode"]
+    # Within an episode the obstacles and the goal never change, and consecutive stored
+    # transitions of one world chain up (next cell of one = cell of the next).
+    for e in episode.unique()[:200].tolist():
+        idx = torch.nonzero(episode == e).flatten()
+        obs = data["observation"][idx, 0]
+        assert (obs == obs[0]).all()
+        assert (data["desired_goal"][idx] == data["desired_goal"][idx[0]]).all()
+        chain = data["next", "achieved_goal"][idx[:-1]] == data["achieved_goal"][idx[1:]]
+        assert chain.all()
+        # Only the last transition of an episode can be done.
+        assert not data["next", "done"][idx[:-1]].any()
+
+
+def test_bytes_per_transition(small_dataset):
+    total = sum(p.stat().st_size for p in small_dataset.rglob("*") if p.is_file())
+    assert total / 20_000 < 100
+
+
+def test_missing_foreign_and_truncated_folders_are_refused(small_dataset, tmp_path):
+    with pytest.raises(DatasetError, match="no dataset at .*recipes/collect.py"):
+        load_dataset(tmp_path / "nope")
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "data.csv").write_text("a,b\n")
+    with pytest.raises(DatasetError, match="not a torchrl-simmetric dataset"):
+        load_dataset(foreign)
+    (foreign / "meta.json").write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(DatasetError, match="lacks format"):
+        load_dataset(foreign)
+    # Truncate a copy of one memmap file.
+    broken = tmp_path / "broken"
+    shutil.copytree(small_dataset, broken)
+    target = broken / "transitions" / "action.memmap"
+    with open(target, "r+b") as f:
+        f.truncate(os.path.getsize(target) // 2)
+    with pytest.raises(DatasetError, match="truncated|corrupt"):
+        load_dataset(broken)
+    incomplete = tmp_path / "incomplete"
+    shutil.copytree(small_dataset, incomplete)
+    shutil.rmtree(incomplete / "episodes")
+    with pytest.raises(DatasetError, match="episodes is missing"):
+        load_dataset(incomplete)
+
+
+def test_interrupted_collection_leaves_nothing_loadable(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = dataset_module.Nav2DCodec.transition_record
+
+    def interrupt_on_second_batch(self, frames, episode):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return original(self, frames, episode)
+
+    monkeypatch.setattr(dataset_module.Nav2DCodec, "transition_record", interrupt_on_second_batch)
+    out = tmp_path / "ds"
+    with pytest.raises(KeyboardInterrupt):
+        collect_dataset(out, env_kwargs=ENV, num_transitions=8192, num_envs=64,
+                        frames_per_batch=1024, progress=False)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_collection_arguments(tmp_path, small_dataset):
+    with pytest.raises(FileExistsError, match="overwrite"):
+        collect_dataset(small_dataset, env_kwargs=ENV, num_transitions=10, progress=False)
+    with pytest.raises(ValueError, match="epsilon must lie in"):
+        collect_dataset(tmp_path / "x", env_kwargs=ENV, num_transitions=10, epsilon=1.5, progress=False)
+    with pytest.raises(ValueError, match="num_transitions must be a positive integer"):
+        collect_dataset(tmp_path / "y", env_kwargs=ENV, num_transitions=0, progress=False)
+    with pytest.raises(ValueError, match="no dataset codec for env 'cartpole'"):
+        collect_dataset(tmp_path / "z", env_name="cartpole", num_transitions=10, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_same_seed_same_dataset(tmp_path):
+    kwargs = dict(env_kwargs=ENV, num_transitions=3000, num_envs=32, frames_per_batch=512, seed=5, progress=False)
+    a = load_dataset(collect_dataset(tmp_path / "a", **kwargs))
+    b = load_dataset(collect_dataset(tmp_path / "b", **kwargs))
+    ta, tb = a[torch.arange(3000)], b[torch.arange(3000)]
+    assert (ta == tb).all()

@@ -1,0 +1,37 @@
+"""Smoke tests: the recipes run end to end with tiny Hydra overrides."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from torchrl_simmetric.data import load_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_recipe(name, *overrides):
+    cmd = [sys.executable, str(ROOT / "recipes" / name), *overrides]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+
+
+def test_collect_recipe_writes_a_loadable_dataset(tmp_path):
+    out = tmp_path / "ds"
+    proc = run_recipe(
+        "collect.py", "env=nav2d", "num_transitions=4000", "epsilon=0.3", f"out_dir={out}",
+        "env.grid_size=8", "env.num_obstacles=3", "env.min_goal_dist=4", "num_envs=32",
+        "progress=false",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert str(out) in proc.stdout
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["env"]["kwargs"]["grid_size"] == 8 and meta["collection"]["epsilon"] == 0.3
+    assert (out / "config.yaml").exists()
+    rb = load_dataset(out, batch_size=16)
+    assert len(rb) == 4000 and rb.sample()["observation"].shape == (16, 3, 8, 8)
+
+
+def test_collect_recipe_reports_bad_input_before_work(tmp_path):
+    proc = run_recipe("collect.py", "env.layout=maze", f"out_dir={tmp_path / 'x'}", "progress=false")
+    assert proc.returncode != 0
+    assert "unknown Nav2D layout 'maze'" in proc.stderr
+    assert not (tmp_path / "x").exists()

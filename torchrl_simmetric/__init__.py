@@ -1,0 +1,9 @@
+"""torchrl-simmetric: controllability representations with recursive state similarity metrics."""
+from torchrl_simmetric.envs import Nav2DEnv
+from torchrl_simmetric.gym import register_gymnasium_envs
+
+__version__ = "0.1.0"
+
+register_gymnasium_envs()
+
+__all__ = ["Nav2DEnv", "__version__"]

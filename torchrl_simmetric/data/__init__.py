@@ -1,0 +1,25 @@
+"""Offline expert datasets held in TorchRL replay buffers on disk."""
+from torchrl_simmetric.data.dataset import (
+    CODECS,
+    DatasetError,
+    ExpertPolicy,
+    collect_dataset,
+    load_dataset,
+    load_dataset_meta,
+    make_dataset_env,
+    make_expert_policy,
+)
+from torchrl_simmetric.data.nav2d_codec import Nav2DCodec, Nav2DDecoder
+
+__all__ = [
+    "CODECS",
+    "DatasetError",
+    "ExpertPolicy",
+    "Nav2DCodec",
+    "Nav2DDecoder",
+    "collect_dataset",
+    "load_dataset",
+    "load_dataset_meta",
+    "make_dataset_env",
+    "make_expert_policy",
+]

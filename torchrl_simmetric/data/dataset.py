@@ -1,0 +1,396 @@
+"""Offline expert datasets: collection with a TorchRL collector, on-disk format, loading.
+
+A dataset folder holds::
+
+    meta.json         format tag, env name and constructor arguments, collection config,
+                      sizes; written last, so its presence marks a complete dataset
+    config.yaml       the resolved config of the recipe run that wrote it (recipes only)
+    transitions/      a memory-mapped TensorDict, one compact record per transition
+    episodes/         a memory-mapped TensorDict, one record per episode (e.g. obstacle map)
+
+It is written into a temporary sibling folder and renamed into place at the end, so an
+interrupted collection never leaves a folder that :func:`load_dataset` would accept.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyMemmapStorage, ReplayBuffer, TensorDictReplayBuffer, TensorStorage
+from torchrl.data.replay_buffers import RandomSampler
+from torchrl.modules import EGreedyModule
+from tqdm.auto import tqdm
+
+from torchrl_simmetric.data.nav2d_codec import Nav2DCodec
+
+__all__ = [
+    "DatasetError",
+    "ExpertPolicy",
+    "collect_dataset",
+    "load_dataset",
+    "load_dataset_meta",
+    "make_dataset_env",
+    "make_expert_policy",
+    "CODECS",
+]
+
+FORMAT = "torchrl_simmetric.dataset"
+VERSION = 1
+META_FILE = "meta.json"
+
+#: Env name -> codec class; an env with a codec can be collected and loaded.
+CODECS = {"nav2d": Nav2DCodec}
+
+
+class DatasetError(RuntimeError):
+    """A dataset folder is missing, incomplete, corrupt or not a dataset."""
+
+
+class ExpertPolicy(TensorDictModuleBase):
+    """Writes ``env.expert_action(td)`` into ``"action"``: the env's shortest-path expert as a
+    TensorDict module, for collectors."""
+
+    def __init__(self, env):
+        super().__init__()
+        self.in_keys = ["observation", "achieved_goal", "desired_goal"]
+        self.out_keys = ["action"]
+        self._env = [env]  # a list, so that the env is not registered as a submodule
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set("action", self._env[0].expert_action(tensordict))
+        return tensordict
+
+
+def make_expert_policy(env, epsilon: float) -> TensorDictSequential:
+    """Epsilon-greedy expert (paper Sec. 5.2): with probability ``epsilon`` a uniform random
+    action (TorchRL's :class:`~torchrl.modules.EGreedyModule`), else a shortest-path step."""
+    if not 0.0 <= float(epsilon) <= 1.0:
+        raise ValueError(f"epsilon must lie in [0, 1], got {epsilon!r}.")
+    eps = float(epsilon)
+    greedy = EGreedyModule(env.action_spec, eps_init=eps, eps_end=eps, annealing_num_steps=1)
+    return TensorDictSequential(ExpertPolicy(env), greedy)
+
+
+def _codec(env_name: str, env_kwargs: dict):
+    try:
+        return CODECS[env_name](env_kwargs)
+    except KeyError:
+        raise ValueError(
+            f"no dataset codec for env {env_name!r}: choose one of {sorted(CODECS)}."
+        ) from None
+
+
+def _write_json_atomic(path: Path, payload: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(payload, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def collect_dataset(
+    out_dir: str | os.PathLike,
+    *,
+    env_name: str = "nav2d",
+    env_kwargs: dict | None = None,
+    num_transitions: int = 1_000_000,
+    epsilon: float = 0.5,
+    num_envs: int = 1024,
+    frames_per_batch: int = 32_768,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    overwrite: bool = False,
+    progress: bool = True,
+    extra_files: dict[str, str] | None = None,
+    config: dict | None = None,
+) -> Path:
+    """Collect ``num_transitions`` epsilon-greedy expert transitions into a dataset folder.
+
+    The env runs ``num_envs`` worlds in one batch under a TorchRL
+    :class:`~torchrl.collectors.Collector`; each collector batch is encoded compactly
+    (see :class:`~torchrl_simmetric.data.nav2d_codec.Nav2DCodec`) and appended to a TorchRL
+    replay buffer backed by a :class:`~torchrl.data.LazyMemmapStorage` in the dataset folder.
+
+    Args:
+        out_dir: the dataset folder to create.
+
+    Keyword Args:
+        env_name: a key of :data:`CODECS` (``"nav2d"``).
+        env_kwargs: env constructor arguments (``grid_size``, ``num_obstacles``, ...).
+        num_transitions: transitions to store (paper: 1,000,000).
+        epsilon: probability of a uniform random action (paper, Nav2D: 0.5).
+        num_envs: worlds stepped at once.
+        frames_per_batch: transitions per collector batch (bounds the memory in flight).
+        seed: seeds the env and torch's global RNG (used by the epsilon-greedy module).
+        device: where the env runs.
+        overwrite: replace an existing dataset at ``out_dir``.
+        progress: show a progress bar.
+        extra_files: ``{file name: text}`` written into the folder (e.g. the run config).
+        config: the collection config recorded in ``meta.json`` (defaults to these arguments).
+
+    Returns:
+        The dataset folder.
+    """
+    out_dir = Path(out_dir)
+    env_kwargs = dict(env_kwargs or {})
+    if isinstance(num_transitions, bool) or not isinstance(num_transitions, int) or num_transitions < 1:
+        raise ValueError(f"num_transitions must be a positive integer, got {num_transitions!r}.")
+    if num_envs < 1 or frames_per_batch < 1:
+        raise ValueError("num_envs and frames_per_batch must be positive.")
+    if out_dir.exists() and not overwrite:
+        raise FileExistsError(
+            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) or choose "
+            "another out_dir."
+        )
+    codec = _codec(env_name, env_kwargs)
+    num_envs = min(num_envs, num_transitions)
+    steps_per_batch = max(1, frames_per_batch // num_envs)
+    frames_per_batch = steps_per_batch * num_envs
+    torch.manual_seed(seed)
+    env = codec.make_env(batch_size=(num_envs,), device=device, seed=seed)
+    policy = make_expert_policy(env, epsilon)
+    record = {
+        "env_name": env_name,
+        "num_transitions": num_transitions,
+        "epsilon": float(epsilon),
+        "num_envs": num_envs,
+        "frames_per_batch": frames_per_batch,
+        "seed": seed,
+        "goal_masked": True,
+    }
+    config = dict(config) if config is not None else record
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp_dir = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    tmp_dir.mkdir()
+    started = time.perf_counter()
+    try:
+        transitions = ReplayBuffer(
+            storage=LazyMemmapStorage(num_transitions, scratch_dir=tmp_dir / "transitions"),
+            batch_size=1,
+        )
+        episode_of_traj = torch.full((num_envs * 4,), -1, dtype=torch.int64)
+        episode_parts = []
+        num_episodes = 0
+        collector = Collector(
+            env,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=-1,
+            device=device,
+            storing_device="cpu",
+            auto_register_policy_transforms=False,
+            return_same_td=True,  # each batch is encoded before the next one is collected
+        )
+        bar = tqdm(total=num_transitions, unit="tr", desc="collecting", disable=not progress, smoothing=0.1)
+        written = 0
+        try:
+            for batch in collector:
+                frames = batch.reshape(-1)[: num_transitions - written]
+                traj = frames.get(("collector", "traj_ids"))
+                # Map the collector's trajectory ids to episode indices in order of appearance,
+                # storing each new episode's record from its first frame.
+                if int(traj.max()) >= len(episode_of_traj):
+                    grown = torch.full((2 * int(traj.max()) + 1,), -1, dtype=torch.int64)
+                    grown[: len(episode_of_traj)] = episode_of_traj
+                    episode_of_traj = grown
+                ids, first = _first_occurrences(traj)
+                new = episode_of_traj[ids] < 0
+                if bool(new.any()):
+                    new_ids, new_first = ids[new], first[new]
+                    episode_of_traj[new_ids] = torch.arange(
+                        num_episodes, num_episodes + len(new_ids), dtype=torch.int64
+                    )
+                    num_episodes += len(new_ids)
+                    episode_parts.append(codec.episode_record(frames[new_first]))
+                transitions.extend(codec.transition_record(frames, episode_of_traj[traj]))
+                written += len(frames)
+                bar.update(len(frames))
+                if written >= num_transitions:
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+        episodes = torch.cat(episode_parts)
+        episodes.memmap_(tmp_dir / "episodes")
+        # LazyMemmapStorage flushes through the page cache; make sure the rename publishes
+        # complete files.
+        transitions_td = transitions.storage._storage
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "env": {"name": env_name, "kwargs": {**env.constructor_kwargs}},
+            "collection": config,
+            "num_transitions": num_transitions,
+            "num_episodes": num_episodes,
+            "bytes_on_disk": _folder_bytes(tmp_dir),
+            "collection_seconds": round(time.perf_counter() - started, 3),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "transition_keys": sorted(
+                "/".join(k) if isinstance(k, tuple) else k
+                for k in transitions_td.keys(include_nested=True, leaves_only=True)
+            ),
+        }
+        for name, text in (extra_files or {}).items():
+            (tmp_dir / name).write_text(text)
+        del transitions, transitions_td
+        _write_json_atomic(tmp_dir / META_FILE, meta)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(tmp_dir, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def _first_occurrences(ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unique values of ``ids`` and the position of each one's first occurrence."""
+    unique, inverse = torch.unique(ids, return_inverse=True)
+    positions = torch.arange(len(ids), dtype=torch.int64)
+    first = torch.full((len(unique),), len(ids), dtype=torch.int64)
+    first.scatter_reduce_(0, inverse, positions, reduce="amin")
+    return unique, first
+
+
+def _folder_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
+def load_dataset_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and check a dataset folder's ``meta.json``; raises :class:`DatasetError`."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(
+            f"no dataset at {path}: collect one with `python recipes/collect.py out_dir={path}`."
+        )
+    if not path.is_dir():
+        raise DatasetError(f"{path} is a file, not a dataset folder: pass the folder collect.py wrote.")
+    meta_path = path / META_FILE
+    if not meta_path.exists():
+        partial = "an interrupted collection or " if path.name.startswith(".") else ""
+        raise DatasetError(
+            f"{path} has no {META_FILE}: it is {partial}not a torchrl-simmetric dataset (the "
+            "file is written last, when a collection completes). Collect it again with "
+            "recipes/collect.py."
+        )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{meta_path} is not valid JSON ({err}): the folder is corrupt; collect it again.") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise DatasetError(
+            f"{path} is not a torchrl-simmetric dataset ({META_FILE} lacks format={FORMAT!r})."
+        )
+    if meta.get("version") != VERSION:
+        raise DatasetError(
+            f"{path} uses dataset format version {meta.get('version')}, this library reads "
+            f"version {VERSION}: collect it again with this version."
+        )
+    return meta
+
+
+def _check_memmap_files(folder: Path, what: str) -> None:
+    """Compare every memmap file's size with the shape and dtype its TensorDict metadata
+    records. Done before opening: mapping a short file read-write would silently extend it."""
+    for meta_file in folder.rglob("meta.json"):
+        try:
+            entries = json.loads(meta_file.read_text())
+        except json.JSONDecodeError:
+            raise DatasetError(f"{meta_file} is corrupt: collect the dataset again.") from None
+        for key, entry in entries.items():
+            if not isinstance(entry, dict) or "shape" not in entry or "dtype" not in entry:
+                continue
+            file = meta_file.parent / f"{key}.memmap"
+            itemsize = torch.empty((), dtype=getattr(torch, entry["dtype"].split(".")[-1])).element_size()
+            needed = itemsize * int(torch.Size(entry["shape"]).numel())
+            size = file.stat().st_size if file.exists() else -1
+            if size < needed:
+                state = "missing" if size < 0 else f"truncated ({size} of {needed} bytes)"
+                raise DatasetError(
+                    f"{file} is {state}: the {what} of the dataset at {folder.parent} are "
+                    "incomplete; collect the dataset again."
+                )
+
+
+def _load_memmap(path: Path, expected_len: int, what: str) -> TensorDict:
+    if not path.is_dir():
+        raise DatasetError(f"{path} is missing: the dataset is incomplete; collect it again.")
+    _check_memmap_files(path, what)
+    try:
+        td = TensorDict.load_memmap(path)
+    except Exception as err:  # corrupt metadata surfaces in many forms
+        raise DatasetError(
+            f"cannot read the {what} of the dataset at {path.parent} ({type(err).__name__}: "
+            f"{err}): the files are corrupt; collect the dataset again."
+        ) from None
+    if td.batch_size[:1] != torch.Size([expected_len]):
+        raise DatasetError(
+            f"the {what} at {path} hold {td.batch_size[:1]} records, {META_FILE} says "
+            f"{expected_len}: the dataset is inconsistent; collect it again."
+        )
+    return td
+
+
+def load_dataset(
+    path: str | os.PathLike,
+    *,
+    batch_size: int | None = None,
+    device: str | torch.device | None = None,
+    sampler=None,
+) -> TensorDictReplayBuffer:
+    """Open a dataset folder as a TorchRL replay buffer, without reading it into RAM.
+
+    The transitions stay memory-mapped (a :class:`~torchrl.data.TensorStorage` over the
+    folder's files); sampling reads only the sampled records and decodes them into the
+    paper's tensors: float32 ``"observation"`` / ``("next", "observation")`` ``[B, 3, H, W]``
+    with the goal channel at -1, int64 ``"action"``, float32 ``("next", "reward")``,
+    ``("next", "done" | "terminated" | "truncated")``, and the int64 cells
+    ``"achieved_goal"``, ``"desired_goal"``, ``("next", "achieved_goal")``.
+
+    Args:
+        path: a folder written by :func:`collect_dataset` / ``recipes/collect.py``.
+
+    Keyword Args:
+        batch_size: default ``rb.sample()`` size.
+        device: where sampled batches are decoded (default CPU).
+        sampler: a TorchRL sampler (default :class:`~torchrl.data.replay_buffers.RandomSampler`).
+
+    Examples:
+        >>> rb = load_dataset("outputs/datasets/nav2d", batch_size=128)  # doctest: +SKIP
+        >>> rb.sample()["observation"].shape                            # doctest: +SKIP
+        torch.Size([128, 3, 20, 20])
+    """
+    path = Path(path)
+    meta = load_dataset_meta(path)
+    codec = _codec(meta["env"]["name"], meta["env"]["kwargs"])
+    transitions = _load_memmap(path / "transitions", meta["num_transitions"], "transitions")
+    episodes = _load_memmap(path / "episodes", meta["num_episodes"], "episode records")
+    episode = transitions.get("episode")
+    if len(episode) and int(episode[-1]) >= meta["num_episodes"]:
+        raise DatasetError(f"{path}: transitions point past the episode table; collect the dataset again.")
+    rb = TensorDictReplayBuffer(
+        storage=TensorStorage(transitions),
+        sampler=sampler if sampler is not None else RandomSampler(),
+        batch_size=batch_size,
+        transform=codec.decoder(episodes, device=device),
+    )
+    rb.meta = meta
+    return rb
+
+
+def make_dataset_env(path_or_meta: str | os.PathLike | dict, **kwargs):
+    """The env a dataset was collected from (same constructor arguments); ``kwargs`` such as
+    ``batch_size``, ``device`` or ``seed`` are passed on."""
+    meta = path_or_meta if isinstance(path_or_meta, dict) else load_dataset_meta(path_or_meta)
+    return _codec(meta["env"]["name"], meta["env"]["kwargs"]).make_env(**kwargs)

@@ -1,0 +1,413 @@
+"""The paper's Nav2D grid world as a batched TorchRL environment."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_simmetric.envs.grid import (
+    ACTION_DELTAS,
+    MAX_GRID_SIZE,
+    NUM_ACTIONS,
+    distance_at,
+    distance_planes,
+    neighbour_cells,
+    render_observation,
+)
+from torchrl_simmetric.envs.layouts import Nav2DParams, get_layout
+
+__all__ = ["Nav2DEnv"]
+
+
+class Nav2DEnv(EnvBase):
+    """Goal-reaching on a grid with obstacles (Black, "Recursive State Similarity Metrics", Sec. 5.1).
+
+    ## Description
+    An agent moves on a ``grid_size x grid_size`` grid towards a goal cell, around obstacles.
+    Obstacles, start and goal are redrawn every episode by a *layout* (see
+    :mod:`torchrl_simmetric.envs.layouts`). One env object simulates ``batch_size`` worlds at
+    once, in pure torch, on ``device``; worlds that finish are reset individually through
+    TorchRL's ``"_reset"`` mask.
+
+    ## Observation Space
+    ``"observation"``: float32 ``[*B, 3, H, W]`` with values in {-1, 1}: channel 0 the
+    obstacles, channel 1 the agent, channel 2 the goal (the paper's ``grid * 2 - 1``).
+    ``"achieved_goal"`` (the agent's cell) and ``"desired_goal"`` (the goal cell): int64
+    ``[*B, 2]``, (row, col).
+
+    ## Action Space
+    Categorical int64 ``[*B]``, 4 actions: 0 = row+1, 1 = col+1, 2 = row-1, 3 = col-1.
+
+    ## Transition Dynamics
+    The agent moves one cell in the chosen direction; a move off the grid or into an
+    obstacle leaves it in place. Deterministic.
+
+    ## Reward
+    ``("next", "reward")`` float32 ``[*B, 1]``: 0 on reaching the goal, -1 otherwise.
+
+    ## Starting State
+    Drawn by the layout. With ``layout="random"`` (the paper's): ``num_obstacles`` squares of
+    side ``obstacle_diameter`` at uniform centres (overlaps allowed), the start uniform over
+    free cells, the goal uniform over free cells at L1 distance >= ``min_goal_dist``, the
+    whole draw repeated until a path from start to goal exists.
+
+    ## Episode End
+    ``terminated`` when the agent reaches the goal; ``truncated`` after ``max_steps`` steps
+    without reaching it; ``done = terminated | truncated``.
+
+    ## Arguments
+    Args:
+        grid_size: side of the square grid (20 in the paper).
+        num_obstacles: obstacles drawn per episode (15).
+        obstacle_diameter: side of each square obstacle, in cells (1). The authors' released
+            code paints 2x2 squares for its ``obstacle_diameter=1``; use 2 to reproduce that.
+        min_goal_dist: minimum L1 distance between start and goal (10).
+        max_steps: steps before truncation (50).
+        layout: name of a registered layout: ``"random"`` (default) or ``"corridor"``.
+
+    Keyword Args:
+        batch_size: number of worlds, ``()`` for one or ``(N,)``.
+        device: where all state and outputs live.
+        seed: seed of the env's ``torch.Generator`` (drawn from torch's global RNG if None).
+
+    Examples:
+        >>> from torchrl_simmetric.envs import Nav2DEnv
+        >>> env = Nav2DEnv(batch_size=(8,), seed=0)
+        >>> td = env.reset()
+        >>> td["observation"].shape
+        torch.Size([8, 3, 20, 20])
+        >>> td["action"] = env.expert_action(td)
+        >>> td = env.step(td)
+        >>> td["next", "reward"].shape
+        torch.Size([8, 1])
+    """
+
+    NUM_ACTIONS = NUM_ACTIONS
+    #: Redraws allowed per world before a layout is declared unable to produce solvable worlds.
+    MAX_LAYOUT_TRIES = 1000
+
+    def __init__(
+        self,
+        grid_size: int = 20,
+        num_obstacles: int = 15,
+        obstacle_diameter: int = 1,
+        min_goal_dist: int = 10,
+        max_steps: int = 50,
+        layout: str = "random",
+        *,
+        batch_size: Sequence[int] | torch.Size = (),
+        device: torch.device | str | None = None,
+        seed: int | None = None,
+    ):
+        batch_size = torch.Size(batch_size)
+        if len(batch_size) > 1:
+            raise ValueError(
+                f"Nav2DEnv takes batch_size=() or (N,), got {tuple(batch_size)}: flatten your "
+                "worlds into one batch dimension."
+            )
+        for name, value, low in (
+            ("grid_size", grid_size, 2),
+            ("num_obstacles", num_obstacles, 0),
+            ("obstacle_diameter", obstacle_diameter, 1),
+            ("min_goal_dist", min_goal_dist, 1),
+            ("max_steps", max_steps, 1),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+        if grid_size > MAX_GRID_SIZE:
+            raise ValueError(f"grid_size must be <= {MAX_GRID_SIZE}, got {grid_size}.")
+        if min_goal_dist > 2 * (grid_size - 1):
+            raise ValueError(
+                f"min_goal_dist={min_goal_dist} is larger than the largest L1 distance on a "
+                f"{grid_size}x{grid_size} grid ({2 * (grid_size - 1)}): lower min_goal_dist or "
+                "raise grid_size."
+            )
+        self.params = Nav2DParams(grid_size, num_obstacles, obstacle_diameter, min_goal_dist)
+        self.layout_name = layout
+        self.layout = get_layout(layout)
+        self.layout.check(self.params)
+        self.grid_size = grid_size
+        self.num_obstacles = num_obstacles
+        self.obstacle_diameter = obstacle_diameter
+        self.min_goal_dist = min_goal_dist
+        self.max_steps = max_steps
+        device = torch.device(device) if device is not None else torch.device("cpu")
+        super().__init__(device=device, batch_size=batch_size)
+        self._num_worlds = batch_size.numel() if len(batch_size) else 1
+        self._make_spec()
+        self._generator = torch.Generator(device=self.device)
+        self._expert_generator = torch.Generator(device=self.device)
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, ()).item())
+        self.set_seed(seed)
+        self._allocate_state()
+
+    @property
+    def constructor_kwargs(self) -> dict:
+        """The arguments that rebuild this env's worlds (recorded with datasets and runs)."""
+        return {
+            "grid_size": self.grid_size,
+            "num_obstacles": self.num_obstacles,
+            "obstacle_diameter": self.obstacle_diameter,
+            "min_goal_dist": self.min_goal_dist,
+            "max_steps": self.max_steps,
+            "layout": self.layout_name,
+        }
+
+    # ------------------------------------------------------------------ specs and state
+    def _make_spec(self) -> None:
+        size, shape, dev = self.grid_size, self.batch_size, self.device
+        cell = Bounded(0, size - 1, shape=(*shape, 2), dtype=torch.int64, device=dev)
+        self.observation_spec = Composite(
+            observation=Bounded(-1.0, 1.0, shape=(*shape, 3, size, size), dtype=torch.float32, device=dev),
+            achieved_goal=cell,
+            desired_goal=cell.clone(),
+            shape=shape,
+            device=dev,
+        )
+        self.action_spec = Categorical(self.NUM_ACTIONS, shape=shape, dtype=torch.int64, device=dev)
+        self.reward_spec = Bounded(-1.0, 0.0, shape=(*shape, 1), dtype=torch.float32, device=dev)
+        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev
+        )
+
+    def _allocate_state(self) -> None:
+        n, size, dev = self._num_worlds, self.grid_size, self.device
+        self._obstacles = torch.zeros(n, size, size, dtype=torch.bool, device=dev)
+        # Obstacles with a blocked border, so that a move needs no bounds check.
+        self._padded_obstacles = torch.ones(n, size + 2, size + 2, dtype=torch.bool, device=dev)
+        # The parts of the observation that stay fixed during an episode (obstacles, goal, an
+        # empty agent channel), so that a step only copies it and marks the agent.
+        self._static_obs = torch.full((n, 3, size, size), -1.0, device=dev)
+        self._agent = torch.zeros(n, 2, dtype=torch.int64, device=dev)
+        self._goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
+        self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        # BFS distance to the goal as bitboards (see grid.distance_planes), for the expert: it
+        # depends on the episode only, so it is computed once, when the world is drawn.
+        self._reached = torch.zeros(n, size, dtype=torch.int64, device=dev)
+        self._planes = torch.zeros(n, (size * size).bit_length(), size, dtype=torch.int64, device=dev)
+        self._started = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._deltas = torch.tensor(ACTION_DELTAS, dtype=torch.int64, device=dev)
+        self._all_actions = torch.arange(NUM_ACTIONS, device=dev).expand(n, NUM_ACTIONS)
+        self._last_observation = None  # the latest emitted observation (kept alive, see _is_current)
+        self._pool = None
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            return
+        self._generator.manual_seed(int(seed))
+        self._expert_generator.manual_seed(int(seed) + 1)
+        self._pool = None  # worlds drawn under the old seed must not leak into the new one
+
+    # ------------------------------------------------------------------ reset / step
+    def _draw_worlds(self, num: int) -> tuple[torch.Tensor, ...]:
+        """Draw ``num`` worlds from the layout, redrawing rejected ones.
+
+        Returns obstacles, start, goal and the goal's distance field (``reached``, ``planes``).
+        """
+        pending = torch.arange(num, device=self.device)
+        out = None
+        for _ in range(self.MAX_LAYOUT_TRIES):
+            draw = self.layout.sample(len(pending), self.params, self._generator, self.device)
+            reached, planes = distance_planes(draw.obstacles, draw.goal)
+            ok = draw.valid
+            if self.layout.requires_path:
+                start_bit = (reached.gather(1, draw.start[:, :1]).squeeze(1) >> draw.start[:, 1]) & 1
+                ok = ok & start_bit.bool()
+            drawn = (draw.obstacles, draw.start, draw.goal, reached, planes)
+            if out is None:
+                out = tuple(t.new_zeros((num, *t.shape[1:])) for t in drawn)
+            idx = pending[ok]
+            for dst, src in zip(out, drawn):
+                dst[idx] = src[ok]
+            pending = pending[~ok]
+            if len(pending) == 0:
+                return out
+        raise RuntimeError(
+            f"layout {self.layout_name!r} produced no solvable world in {self.MAX_LAYOUT_TRIES} "
+            f"draws with {self.params}: lower num_obstacles, obstacle_diameter or min_goal_dist."
+        )
+
+    def _take_worlds(self, num: int) -> tuple[torch.Tensor, ...]:
+        """``num`` fresh worlds. They are drawn in chunks of at least ``4 * N`` and handed out
+        in order, so that the per-reset cost of drawing and path-checking stays small when
+        worlds finish a few at a time; the sequence is still fixed by the seed."""
+        pool = self._pool
+        if pool is None or len(pool[0]) < num:
+            fresh = self._draw_worlds(max(num, 4 * self._num_worlds, 256))
+            pool = fresh if pool is None else tuple(torch.cat(pair) for pair in zip(pool, fresh))
+        taken = tuple(t[:num] for t in pool)
+        self._pool = tuple(t[num:] for t in pool)
+        return taken
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self._num_worlds).to(self.device)
+        idx = torch.arange(self._num_worlds, device=self.device)
+        if mask is not None:
+            idx = idx[mask]
+        if len(idx):
+            obstacles, start, goal, reached, planes = self._take_worlds(len(idx))
+            self._reached[idx] = reached
+            self._planes[idx] = planes
+            self._obstacles[idx] = obstacles
+            self._padded_obstacles[idx, 1:-1, 1:-1] = obstacles
+            self._static_obs[idx] = render_observation(obstacles, start, goal)
+            self._static_obs[idx, 1] = -1.0
+            self._agent[idx] = start
+            self._goal[idx] = goal
+            self._steps[idx] = 0
+            self._started[idx] = True
+        flags = torch.zeros(self._num_worlds, 1, dtype=torch.bool, device=self.device)
+        # On a partial reset only the reset rows are rendered: TorchRL keeps the other rows of
+        # the caller's tensordict (see _reset_proc_data and EnvBase's own merge).
+        rows = idx if mask is not None else None
+        return self._output(rows, done=flags, terminated=flags.clone(), truncated=flags.clone())
+
+    def _reset_proc_data(self, tensordict, tensordict_reset):
+        """Merge a partial reset into ``tensordict`` by copying only the reset worlds' rows.
+
+        TorchRL's generic merge is a ``where`` over every entry of the batch; for the large
+        image observation that costs more than the step itself, so when only some worlds
+        reset, the reset entries are written as copies of the old tensors with the reset rows
+        replaced (never in place: the old tensors are still referenced by the previous step's
+        ``"next"``). Entries absent from the reset output are left as they were.
+        """
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        if reset is None or bool(reset.all()):
+            return super()._reset_proc_data(tensordict, tensordict_reset)
+        self._complete_done(self.full_done_spec, tensordict_reset)
+        self._reset_check_done(tensordict, tensordict_reset)
+        tensordict.pop("_reset")
+        rows = reset.reshape(tensordict.shape).nonzero(as_tuple=True)
+        for key, value in tensordict_reset.items():
+            old = tensordict.get(key, None)
+            if old is None:
+                tensordict.set(key, value)
+            else:
+                tensordict.set(key, old.index_put(rows, value[rows]))
+        self._last_observation = tensordict.get("observation")
+        return tensordict
+
+    def _output(self, rows: torch.Tensor | None = None, **entries) -> TensorDictBase:
+        """The env's current worlds as a tensordict; with ``rows``, only those rows of the
+        observation are filled (the others are left uninitialised)."""
+        size, n = self.grid_size, self._num_worlds
+        if rows is None:
+            obs = self._static_obs.clone()
+        else:
+            obs = self._static_obs.new_empty(self._static_obs.shape)
+            obs[rows] = self._static_obs[rows]
+        flat = (self._agent[:, 0] * size + self._agent[:, 1]).unsqueeze(-1)
+        obs.view(n, 3, size * size)[:, 1].scatter_(1, flat, 1.0)
+        self._last_observation = obs if rows is None else None
+        entries.update(
+            observation=obs, achieved_goal=self._agent.clone(), desired_goal=self._goal.clone()
+        )
+        shape = self.batch_size
+        return TensorDict(
+            {k: v.reshape(*shape, *v.shape[1:]) for k, v in entries.items()},
+            batch_size=shape,
+            device=self.device,
+        )
+
+    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        if action is None:
+            raise KeyError('Nav2DEnv.step needs an "action" entry: set td["action"] to int64 actions in [0, 4).')
+        if tuple(action.shape) != tuple(self.batch_size):
+            raise ValueError(
+                f"action must have shape {tuple(self.batch_size)} (one int per world), got "
+                f"{tuple(action.shape)}: pass class indices, not one-hot vectors or a time dim."
+            )
+        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
+            raise TypeError(f"action must be an integer tensor, got {action.dtype}: cast it with .long().")
+        action = action.reshape(self._num_worlds).to(self.device, torch.int64)
+        if bool(((action < 0) | (action >= self.NUM_ACTIONS)).any()):
+            bad = action[(action < 0) | (action >= self.NUM_ACTIONS)][:5].tolist()
+            raise ValueError(f"actions must lie in [0, {self.NUM_ACTIONS}), got {bad}.")
+        return action
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not bool(self._started.all()):
+            raise RuntimeError("Nav2DEnv.step called before reset: call env.reset() first.")
+        action = self._check_action(tensordict.get("action", None))
+        self._agent = self._move(action)
+        self._steps += 1
+        terminated = (self._agent == self._goal).all(-1)
+        truncated = (self._steps >= self.max_steps) & ~terminated
+        reward = terminated.to(torch.float32) - 1.0
+        return self._output(
+            reward=reward.unsqueeze(-1),
+            done=(terminated | truncated).unsqueeze(-1),
+            terminated=terminated.unsqueeze(-1),
+            truncated=truncated.unsqueeze(-1),
+        )
+
+    def _move(self, action: torch.Tensor) -> torch.Tensor:
+        """Cells reached by ``action`` (int64 ``[N]`` or ``[N, K]``) from the agents' cells:
+        :func:`~torchrl_simmetric.envs.grid.move` for the env's own worlds, through the padded
+        obstacle map (one gather instead of bounds checks)."""
+        agent = self._agent if action.dim() == 1 else self._agent.unsqueeze(1)
+        target = agent + self._deltas[action]
+        padded = self._padded_obstacles.view(self._num_worlds, -1)
+        flat = (target[..., 0] + 1) * (self.grid_size + 2) + target[..., 1] + 1
+        blocked = padded.gather(1, flat.view(self._num_worlds, -1)).view(flat.shape)
+        return torch.where(blocked.unsqueeze(-1), agent, target)
+
+    # ------------------------------------------------------------------ expert
+    def _is_current(self, observation: torch.Tensor, goal: torch.Tensor) -> bool:
+        """Whether ``observation`` is the env's own latest output for its current worlds, so
+        that the distance fields computed at reset apply.
+
+        Checked by identity (same memory, same shape: the env holds a reference to its latest
+        output, so that memory cannot have been reused) and equality of the goals. Anything
+        else, including a copy, is treated as foreign worlds and searched afresh. Editing the
+        env's own output in place and asking the expert about it is not supported.
+        """
+        last = self._last_observation
+        return (
+            last is not None
+            and observation.data_ptr() == last.data_ptr()
+            and observation.shape == last.shape
+            and goal.shape == self._goal.shape
+            and torch.equal(goal, self._goal)
+        )
+
+    def expert_action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """An action on a shortest path to the goal for every world of ``tensordict``.
+
+        Reads the obstacles from ``"observation"`` (channel 0), the agent from
+        ``"achieved_goal"`` and the goal from ``"desired_goal"``. When these are the env's
+        current worlds (the usual case inside a rollout) the BFS distance field computed at
+        reset is reused; otherwise one batched BFS runs for the given worlds. Ties between
+        equally short moves are broken at random (the env's expert generator). Where the goal
+        is unreachable (only the corridor layout allows that) every action is equally bad and
+        a random one is returned.
+
+        Returns:
+            int64 ``[*B]``.
+        """
+        size = self.grid_size
+        obs = tensordict.get("observation")
+        shape = obs.shape[:-3]
+        agent = tensordict.get("achieved_goal").reshape(-1, 2).to(self.device, torch.int64)
+        goal = tensordict.get("desired_goal").reshape(-1, 2).to(self.device, torch.int64)
+        if self._is_current(obs, goal):
+            reached, planes = self._reached, self._planes
+            nxt = self._move(self._all_actions) if torch.equal(agent, self._agent) else None
+        else:
+            reached, planes, nxt = None, None, None
+        if nxt is None:
+            obstacles = obs.reshape(-1, 3, size, size)[:, 0].to(self.device) > 0
+            if reached is None:
+                reached, planes = distance_planes(obstacles, goal)
+            nxt = neighbour_cells(obstacles, agent)
+        after = distance_at(reached, planes, nxt, width=size)
+        best = after == after.min(-1, keepdim=True).values
+        noise = torch.rand(after.shape, generator=self._expert_generator, device=self.device)
+        return torch.where(best, noise, torch.full_like(noise, -1.0)).argmax(-1).reshape(shape)
