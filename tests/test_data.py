@@ -160,3 +160,30 @@ def test_same_seed_same_dataset(tmp_path):
     b = load_dataset(collect_dataset(tmp_path / "b", **kwargs))
     ta, tb = a[torch.arange(3000)], b[torch.arange(3000)]
     assert (ta == tb).all()
+
+
+def test_round_trip_observations_identical_to_what_the_env_produced(tmp_path):
+    """Replay the stored actions in a fresh env with the collection's seed: every stored
+    observation must be exactly the env's, with the goal channel masked."""
+    num_envs, steps, batches = 16, 8, 4
+    out = collect_dataset(
+        tmp_path / "rt", env_kwargs=ENV, num_transitions=num_envs * steps * batches, num_envs=num_envs,
+        frames_per_batch=num_envs * steps, seed=3, progress=False,
+    )
+    data = load_dataset(out)[torch.arange(num_envs * steps * batches)]
+    data = data.reshape(batches, num_envs, steps)  # collector batches are [envs, time], flattened
+    env = make_dataset_env(out, batch_size=(num_envs,), seed=3)
+    td = env.reset()
+    for b in range(batches):
+        for t in range(steps):
+            stored = data[b, :, t]
+            td.set("action", stored["action"])
+            step, td = env.step_and_maybe_reset(td)
+            for key in ("observation", ("next", "observation")):
+                produced = step[key].clone()
+                assert ((produced[:, 2] > 0).flatten(1).sum(-1) == 1).all()  # the env shows the goal
+                produced[:, 2] = -1.0  # the dataset masks it
+                assert torch.equal(produced, stored[key]), (b, t, key)
+            assert torch.equal(step["next", "reward"], stored["next", "reward"])
+            assert torch.equal(step["next", "done"], stored["next", "done"])
+            assert torch.equal(step["desired_goal"], stored["desired_goal"])
