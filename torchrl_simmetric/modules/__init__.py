@@ -1,0 +1,12 @@
+"""Networks: the CoordConv encoder and the heads trained on its latents."""
+from torchrl_simmetric.modules.encoder import CoordConvEncoder, coordinate_channels
+from torchrl_simmetric.modules.heads import ForwardModel, GaussianForwardModel, InverseDynamicsHead, mlp
+
+__all__ = [
+    "CoordConvEncoder",
+    "ForwardModel",
+    "GaussianForwardModel",
+    "InverseDynamicsHead",
+    "coordinate_channels",
+    "mlp",
+]

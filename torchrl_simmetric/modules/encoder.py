@@ -1,0 +1,87 @@
+"""The CoordConv encoder of the paper's appendix A.2."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["CoordConvEncoder", "coordinate_channels"]
+
+
+def coordinate_channels(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
+    """The two CoordConv channels (row and column coordinates in [-1, 1]): ``[2, H, W]``."""
+    rows = torch.linspace(-1.0, 1.0, height, device=device, dtype=dtype)
+    cols = torch.linspace(-1.0, 1.0, width, device=device, dtype=dtype)
+    rr, cc = torch.meshgrid(rows, cols, indexing="ij")
+    return torch.stack((rr, cc))
+
+
+class CoordConvEncoder(nn.Module):
+    """CoordConv image encoder: ``observation [B, C, H, W] -> latent [B, latent_dim]``.
+
+    Two pixel-coordinate channels are concatenated to the input (CoordConv), then
+    ``len(kernel_sizes)`` convolutions with ReLU ("same" padding), optional max-pooling after
+    some of them, and a global max-pool, so the latent is the last convolution's channels.
+    The defaults are the paper's Nav2D encoder (6 layers, latent 128) laid out like the
+    authors' released code (three 1x1 convs of 64, then 3x3 convs with 2x2 pools), whose last
+    layer had 96 channels.
+
+    Args:
+        observation_shape: ``(C, H, W)``, from the env's observation spec.
+
+    Keyword Args:
+        latent_dim: channels of the last convolution, i.e. the latent size (paper: 128).
+        hidden_channels: channels of the other convolutions (``len(kernel_sizes) - 1`` values).
+        kernel_sizes: one kernel size per convolution.
+        pool_after: max-pool size after each convolution (1 = none); a global max-pool
+            always follows the last one.
+
+    Examples:
+        >>> enc = CoordConvEncoder((3, 20, 20))
+        >>> enc(torch.zeros(8, 3, 20, 20)).shape
+        torch.Size([8, 128])
+    """
+
+    def __init__(
+        self,
+        observation_shape: Sequence[int],
+        *,
+        latent_dim: int = 128,
+        hidden_channels: Sequence[int] = (64, 64, 64, 96, 96),
+        kernel_sizes: Sequence[int] = (1, 1, 1, 3, 3, 3),
+        pool_after: Sequence[int] = (1, 1, 1, 2, 2, 1),
+    ):
+        super().__init__()
+        if len(observation_shape) != 3:
+            raise ValueError(f"observation_shape must be (C, H, W), got {tuple(observation_shape)}.")
+        if not (len(kernel_sizes) == len(pool_after) == len(hidden_channels) + 1):
+            raise ValueError(
+                "kernel_sizes and pool_after need one entry per convolution and hidden_channels "
+                f"one fewer; got {len(kernel_sizes)}, {len(pool_after)} and {len(hidden_channels)}."
+            )
+        channels, height, width = (int(v) for v in observation_shape)
+        self.observation_shape = (channels, height, width)
+        self.latent_dim = int(latent_dim)
+        self.register_buffer("coords", coordinate_channels(height, width), persistent=False)
+        layers: list[nn.Module] = []
+        in_ch = channels + 2
+        for out_ch, kernel, pool in zip((*hidden_channels, latent_dim), kernel_sizes, pool_after):
+            layers += [nn.Conv2d(in_ch, out_ch, kernel, padding="same"), nn.ReLU()]
+            if pool > 1:
+                layers.append(nn.MaxPool2d(pool, ceil_mode=True))
+            in_ch = out_ch
+        layers += [nn.AdaptiveMaxPool2d(1), nn.Flatten()]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        if tuple(observation.shape[-3:]) != self.observation_shape:
+            raise ValueError(
+                f"the encoder was built for observations of shape {self.observation_shape}, got "
+                f"{tuple(observation.shape[-3:])}: rebuild it from this env's observation spec."
+            )
+        batch = observation.shape[:-3]
+        x = observation.reshape(-1, *self.observation_shape)
+        coords = self.coords.to(x.dtype).expand(x.shape[0], -1, -1, -1)
+        z = self.net(torch.cat((x, coords), 1))
+        return z.reshape(*batch, self.latent_dim)

@@ -1,0 +1,53 @@
+"""Fully connected heads on latents (paper appendix A.2: one hidden layer of 256 ReLU units)."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["mlp", "InverseDynamicsHead", "ForwardModel", "GaussianForwardModel"]
+
+
+def mlp(in_dim: int, out_dim: int, hidden: int = 256) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
+
+
+class InverseDynamicsHead(nn.Module):
+    """``ID(z, z_next) -> logits [B, num_actions]`` (paper eq. 5)."""
+
+    def __init__(self, latent_dim: int, num_actions: int, hidden: int = 256):
+        super().__init__()
+        self.num_actions = num_actions
+        self.net = mlp(2 * latent_dim, num_actions, hidden)
+
+    def forward(self, z: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat((z, z_next), -1))
+
+
+class ForwardModel(nn.Module):
+    """Deterministic latent forward model ``P(z, action) -> z_next`` (paper Sec. 4.2)."""
+
+    def __init__(self, latent_dim: int, num_actions: int, hidden: int = 256):
+        super().__init__()
+        self.num_actions = num_actions
+        self.net = mlp(latent_dim + num_actions, latent_dim, hidden)
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        one_hot = F.one_hot(action.long(), self.num_actions).to(z.dtype)
+        return self.net(torch.cat((z, one_hot), -1))
+
+
+class GaussianForwardModel(nn.Module):
+    """Diagonal-Gaussian latent forward model: ``P(z, action) -> (mean, std)``, for stochastic
+    dynamics (the paper's Sec. 4.2 suggestion, after Zhang et al.'s DBC)."""
+
+    def __init__(self, latent_dim: int, num_actions: int, hidden: int = 256, min_std: float = 1e-3):
+        super().__init__()
+        self.num_actions = num_actions
+        self.min_std = min_std
+        self.net = mlp(latent_dim + num_actions, 2 * latent_dim, hidden)
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        one_hot = F.one_hot(action.long(), self.num_actions).to(z.dtype)
+        mean, raw_std = self.net(torch.cat((z, one_hot), -1)).chunk(2, -1)
+        return mean, F.softplus(raw_std) + self.min_std
