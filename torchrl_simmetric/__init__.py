@@ -1,9 +1,10 @@
 """torchrl-simmetric: controllability representations with recursive state similarity metrics."""
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.gym import register_gymnasium_envs
+from torchrl_simmetric.pretrain import load_encoder
 
 __version__ = "0.1.0"
 
 register_gymnasium_envs()
 
-__all__ = ["Nav2DEnv", "__version__"]
+__all__ = ["Nav2DEnv", "__version__", "load_encoder"]

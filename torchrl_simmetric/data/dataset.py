@@ -30,6 +30,7 @@ from torchrl.modules import EGreedyModule
 from tqdm.auto import tqdm
 
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec
+from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
     "DatasetError",
@@ -86,15 +87,6 @@ def _codec(env_name: str, env_kwargs: dict):
         raise ValueError(
             f"no dataset codec for env {env_name!r}: choose one of {sorted(CODECS)}."
         ) from None
-
-
-def _write_json_atomic(path: Path, payload: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def collect_dataset(
@@ -244,7 +236,7 @@ def collect_dataset(
         for name, text in (extra_files or {}).items():
             (tmp_dir / name).write_text(text)
         del transitions, transitions_td
-        _write_json_atomic(tmp_dir / META_FILE, meta)
+        atomic_write_json(tmp_dir / META_FILE, meta)
         if out_dir.exists():
             shutil.rmtree(out_dir)
         os.replace(tmp_dir, out_dir)

@@ -1,0 +1,61 @@
+import math
+
+import torch
+from torch import nn
+
+from torchrl_simmetric.analysis import attention_by_distance, corridor_distances, corridor_states, obstacle_attention
+from torchrl_simmetric.envs import CorridorLayout
+
+
+class ObstacleChannel(nn.Module):
+    """A transparent 'encoder': the flattened obstacle channel, optionally a window of it."""
+
+    def __init__(self, mask=None):
+        super().__init__()
+        self.dummy = nn.Parameter(torch.zeros(1))  # gives the module a device
+        self.mask = mask
+
+    def forward(self, obs):
+        channel = obs[:, 0]
+        if self.mask is not None:
+            channel = channel * self.mask
+        return channel.flatten(1)
+
+
+def test_obstacle_attention_is_the_l1_change_per_cell():
+    obstacles = torch.zeros(2, 5, 5, dtype=torch.bool)
+    obstacles[0, 0, 0] = obstacles[1, 4, 4] = True
+    agent = torch.tensor([[2, 2], [0, 1]])
+    goal = torch.tensor([[4, 4], [3, 3]])
+    att = obstacle_attention(ObstacleChannel(), obstacles, agent, goal, autocast=False)
+    # Adding an obstacle flips one entry from -1 to 1: an l1 change of exactly 2.
+    for i in range(2):
+        excluded = obstacles[i].clone()
+        excluded[tuple(agent[i])] = excluded[tuple(goal[i])] = True
+        assert att[i][excluded].isnan().all()
+        assert torch.allclose(att[i][~excluded], torch.tensor(2.0))
+
+
+def test_attention_by_distance_averages_rings():
+    agent = torch.tensor([[1, 1], [3, 0]])
+    rows = torch.arange(5).view(1, 5, 1)
+    cols = torch.arange(5).view(1, 1, 5)
+    dist = ((rows - agent[:, 0].view(-1, 1, 1)).abs() + (cols - agent[:, 1].view(-1, 1, 1)).abs()).float()
+    att = dist * 3.0
+    att[0, 0, 0] = float("nan")
+    profile = attention_by_distance(att, agent, max_distance=6)
+    assert torch.allclose(profile, torch.arange(7).float() * 3.0)
+    assert math.isnan(attention_by_distance(att, agent, max_distance=9)[9])
+
+
+def test_corridor_distances_separate_outside_from_blocking():
+    obstacles, agent, block = corridor_states(120, grid_size=12, num_obstacles=8, seed=0)
+    row, first, last = CorridorLayout.geometry(12)
+    inside = torch.zeros(12, 12)
+    inside[row, first : last + 1] = 1.0
+    # An encoder that sees only the corridor ignores the outside obstacles entirely...
+    blind = corridor_distances(ObstacleChannel(inside), obstacles, agent, block)
+    assert blind["outside"] == 0.0 and blind["blocking"] == 2.0 and blind["ratio"] == 0.0
+    # ...while one that sees the whole map is moved by both.
+    full = corridor_distances(ObstacleChannel(), obstacles, agent, block)
+    assert full["outside"] > 0 and full["ratio"] > 1.0

@@ -1,0 +1,3 @@
+from torchrl_simmetric.analysis.report import main
+
+main()

@@ -1,0 +1,82 @@
+"""Obstacle attention (paper Fig. 3): how much a representation changes when an obstacle is
+placed at each cell."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchrl_simmetric.envs.grid import render_observation
+
+__all__ = ["encode", "obstacle_attention", "attention_by_distance"]
+
+
+@torch.no_grad()
+def encode(encoder: nn.Module, observations: torch.Tensor, *, batch_size: int = 2048, autocast: bool = True) -> torch.Tensor:
+    """Latents of ``observations`` in chunks, in float32 (bf16 autocast on the way)."""
+    device = next(encoder.parameters()).device
+    out = []
+    for chunk in observations.split(batch_size):
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+            out.append(encoder(chunk.to(device)).float())
+    return torch.cat(out)
+
+
+@torch.no_grad()
+def obstacle_attention(
+    encoder: nn.Module,
+    obstacles: torch.Tensor,
+    agent: torch.Tensor,
+    goal: torch.Tensor | None = None,
+    *,
+    batch_size: int = 2048,
+    autocast: bool = True,
+) -> torch.Tensor:
+    """Obstacle attention of ``encoder`` in Nav2D states.
+
+    For each state and each free cell c (not the agent, not the goal, not already an
+    obstacle): the l1 distance between the representation of the state and that of the same
+    state with an obstacle added at c. The states are rendered as the encoders were trained,
+    with the goal channel masked.
+
+    Args:
+        encoder: ``observation [B, 3, H, W] -> z [B, D]``.
+        obstacles: bool ``[N, H, W]``.
+        agent: int64 ``[N, 2]``.
+        goal: optional int64 ``[N, 2]``, only excluded from the map.
+
+    Returns:
+        float32 ``[N, H, W]``, NaN at the excluded cells.
+    """
+    n, height, width = obstacles.shape
+    cells = height * width
+    base = render_observation(obstacles, agent, None)
+    z0 = encode(encoder, base, batch_size=batch_size, autocast=autocast)
+    attention = torch.empty(n, cells)
+    for i in range(n):
+        variants = base[i].expand(cells, 3, height, width).clone()
+        variants[:, 0].view(cells, cells).fill_diagonal_(1.0)  # variant c: an obstacle at cell c
+        z = encode(encoder, variants, batch_size=batch_size, autocast=autocast)
+        attention[i] = (z - z0[i]).abs().sum(-1).cpu()
+    excluded = obstacles.reshape(n, cells).clone().cpu()
+    rows = torch.arange(n)
+    excluded[rows, (agent[:, 0] * width + agent[:, 1]).cpu()] = True
+    if goal is not None:
+        excluded[rows, (goal[:, 0] * width + goal[:, 1]).cpu()] = True
+    return attention.masked_fill(excluded, float("nan")).reshape(n, height, width)
+
+
+def attention_by_distance(attention: torch.Tensor, agent: torch.Tensor, max_distance: int | None = None) -> torch.Tensor:
+    """Mean attention over states and cells at each L1 distance ``d`` from the agent:
+    ``[max_distance + 1]`` (NaN where no cell lies at that distance; index 0 is the agent)."""
+    n, height, width = attention.shape
+    rows = torch.arange(height).view(1, height, 1)
+    cols = torch.arange(width).view(1, 1, width)
+    agent = agent.cpu()
+    dist = (rows - agent[:, 0].view(-1, 1, 1)).abs() + (cols - agent[:, 1].view(-1, 1, 1)).abs()
+    max_distance = int(dist.max()) if max_distance is None else max_distance
+    out = torch.full((max_distance + 1,), float("nan"))
+    for d in range(max_distance + 1):
+        values = attention[(dist == d) & ~attention.isnan()]
+        if len(values):
+            out[d] = values.mean()
+    return out

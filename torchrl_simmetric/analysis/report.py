@@ -1,0 +1,171 @@
+"""Figures and numbers for a pretraining run (paper Sec. 5.4): obstacle attention (Fig. 3) and
+the corridor t-SNE (Fig. 4). Also a command line::
+
+    python -m torchrl_simmetric.analysis RUN_DIR [--num-states 64] [--tsne-states 600]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+from torchrl_simmetric.analysis.attention import attention_by_distance, encode, obstacle_attention  # noqa: E402
+from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states  # noqa: E402
+from torchrl_simmetric.envs import Nav2DEnv  # noqa: E402
+from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
+from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
+
+__all__ = ["analyse_run", "attention_table", "main"]
+
+NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
+DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123}
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def attention_table(profiles: dict[str, torch.Tensor], max_distance: int) -> str:
+    """Attention by L1 distance from the agent, raw and relative to distance 1 (markdown)."""
+    kinds = list(profiles)
+    head = "| L1 distance | " + " | ".join(f"{NAMES[k]}" for k in kinds)
+    head += " | " + " | ".join(f"{NAMES[k]} / d=1" for k in kinds) + " |"
+    lines = [head, "|" + "---|" * (1 + 2 * len(kinds))]
+    for d in range(1, max_distance + 1):
+        raw = [f"{float(profiles[k][d]):.4g}" for k in kinds]
+        rel = [f"{float(profiles[k][d] / profiles[k][1]):.3f}" for k in kinds]
+        lines.append(f"| {d} | " + " | ".join(raw) + " | " + " | ".join(rel) + " |")
+    return "\n".join(lines)
+
+
+def _plot_attention(obstacles, agent, maps: dict[str, torch.Tensor], path: Path, examples: int = 4) -> None:
+    kinds = list(maps)
+    examples = min(examples, len(obstacles))
+    fig, axes = plt.subplots(len(kinds), examples, figsize=(2.6 * examples, 2.7 * len(kinds)), squeeze=False)
+    for row, kind in enumerate(kinds):
+        for col in range(examples):
+            ax = axes[row, col]
+            att = maps[kind][col].numpy()
+            scale = np.nanmax(att) if np.isfinite(att).any() else 1.0
+            img = np.zeros((*att.shape, 3))
+            img[..., 0] = img[..., 1] = img[..., 2] = np.nan_to_num(att / max(scale, 1e-12))
+            img[obstacles[col].numpy()] = (0.85, 0.1, 0.1)
+            img[int(agent[col, 0]), int(agent[col, 1])] = (0.1, 0.85, 0.1)
+            ax.imshow(img, interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if col == 0:
+                ax.set_ylabel(NAMES[kind])
+    fig.suptitle("Obstacle attention (white = large change of the representation)")
+    _save(fig, path)
+
+
+def _plot_profile(profiles: dict[str, torch.Tensor], path: Path, max_distance: int) -> None:
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    d = np.arange(1, max_distance + 1)
+    for kind, prof in profiles.items():
+        ax.plot(d, (prof[1:] / prof[1]).numpy(), marker="o", label=NAMES[kind])
+    ax.set_yscale("log")
+    ax.set_xlabel("L1 distance of the added obstacle from the agent")
+    ax.set_ylabel("attention / attention at distance 1")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def _plot_tsne(embeddings: dict[str, np.ndarray], block: torch.Tensor, path: Path) -> None:
+    fig, axes = plt.subplots(1, len(embeddings), figsize=(5.2 * len(embeddings), 4.4), squeeze=False)
+    block = block.numpy()
+    clear, fully, partly = block < 0, block == 0, block > 0
+    for ax, (kind, xy) in zip(axes[0], embeddings.items()):
+        ax.scatter(*xy[clear].T, s=8, c="0.6", label="clear")
+        sc = ax.scatter(*xy[partly].T, s=8, c=block[partly], cmap="viridis_r", label="partly blocked")
+        ax.scatter(*xy[fully].T, s=8, c="tab:red", label="fully blocked")
+        ax.set_title(f"{NAMES[kind]}: t-SNE of corridor states")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(sc, ax=ax, label="cells free before the block")
+        ax.legend(loc="best", fontsize=8, markerscale=2)
+    _save(fig, path)
+
+
+def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
+    """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
+    ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them."""
+    from sklearn.manifold import TSNE
+
+    from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
+
+    run_dir = Path(run_dir)
+    opts = dict(DEFAULTS)
+    if cfg is not None:
+        opts.update({k: v for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items() if k in DEFAULTS})
+    encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
+    env_kwargs = dict(encoders["multi_step"].env["kwargs"])
+    env_kwargs["layout"] = "random"
+    size = int(env_kwargs["grid_size"])
+    max_distance = min(int(opts["max_distance"]), 2 * (size - 1))
+
+    # Fig. 3: attention in random states of the env the encoders were trained on.
+    env = Nav2DEnv(**env_kwargs, batch_size=(int(opts["num_states"]),), seed=int(opts["seed"]))
+    td = env.reset()
+    obstacles, agent, goal = td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"]
+    maps = {k: obstacle_attention(enc, obstacles, agent, goal) for k, enc in encoders.items()}
+    profiles = {k: attention_by_distance(m, agent, max_distance) for k, m in maps.items()}
+    _plot_attention(obstacles, agent, maps, run_dir / "attention.png")
+    _plot_profile(profiles, run_dir / "attention_by_distance.png", max_distance)
+    table = attention_table(profiles, max_distance)
+    if progress:
+        print("Obstacle attention by L1 distance from the agent (mean over states):")
+        print(table)
+
+    result: dict = {
+        "attention_by_distance": {k: [None if math.isnan(v) else float(v) for v in p.tolist()] for k, p in profiles.items()},
+        "attention_table": table,
+    }
+
+    # Fig. 4: the corridor layout, for grids large enough to hold it.
+    if size >= 8:
+        obstacles_c, agent_c, block = corridor_states(
+            int(opts["tsne_states"]), grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]),
+            seed=int(opts["seed"]),
+        )
+        embeddings, distances = {}, {}
+        for kind, enc in encoders.items():
+            z = encode(enc, render_observation(obstacles_c, agent_c, None)).cpu().numpy()
+            perplexity = max(5.0, min(30.0, (len(z) - 1) / 3))
+            embeddings[kind] = TSNE(2, perplexity=perplexity, init="pca", random_state=int(opts["seed"])).fit_transform(z)
+            distances[kind] = corridor_distances(enc, obstacles_c, agent_c, block)
+        _plot_tsne(embeddings, block, run_dir / "corridor_tsne.png")
+        result["corridor"] = distances
+        if progress:
+            for kind, dist in distances.items():
+                print(
+                    f"{NAMES[kind]}: latent distance from unreachable outside obstacles / from "
+                    f"corridor-blocking obstacles = {dist['outside']:.4g} / {dist['blocking']:.4g} "
+                    f"= {dist['ratio']:.3f}"
+                )
+    atomic_write_json(run_dir / "analysis.json", result)
+    return result
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="Obstacle attention and corridor t-SNE of a pretraining run.")
+    parser.add_argument("run_dir", help="out_dir of recipes/pretrain.py")
+    parser.add_argument("--num-states", type=int, default=DEFAULTS["num_states"])
+    parser.add_argument("--tsne-states", type=int, default=DEFAULTS["tsne_states"])
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states}, device=args.device)
+    print(f"wrote attention.png, attention_by_distance.png, corridor_tsne.png and analysis.json to {args.run_dir}")

@@ -1,0 +1,201 @@
+"""Pretraining of the single-step encoder psi and the multi-step encoder phi (paper Sec. 4,
+appendix A.2), and loading the trained encoders back."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.objectives import SoftUpdate
+from torchrl.record.loggers import get_logger
+
+from torchrl_simmetric.config import env_kwargs, resolve_device, to_yaml
+from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
+from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
+from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLoss
+from torchrl_simmetric.training import Stage, train_stage
+from torchrl_simmetric.utils import atomic_save, atomic_write_json, atomic_write_text
+
+__all__ = ["ENCODER_KINDS", "load_encoder", "run_pretraining", "save_encoder"]
+
+ENCODER_KINDS = ("single_step", "multi_step")
+ENCODER_FORMAT = "torchrl_simmetric.encoder/1"
+
+
+def save_encoder(encoder: CoordConvEncoder, path: str | os.PathLike, *, kind: str, env: dict) -> None:
+    """Save ``encoder`` as a state dict with what rebuilds it (its config and the env's)."""
+    atomic_save(
+        {
+            "format": ENCODER_FORMAT,
+            "kind": kind,
+            "encoder_config": encoder.config,
+            "state_dict": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
+            "env": env,
+        },
+        path,
+    )
+
+
+def load_encoder(
+    run_dir: str | os.PathLike, kind: str = "multi_step", *, device: str | torch.device = "cpu"
+) -> CoordConvEncoder:
+    """The trained encoder of a pretraining run, in eval mode.
+
+    Args:
+        run_dir: the ``out_dir`` of ``recipes/pretrain.py`` (or an encoder file itself).
+        kind: ``"single_step"`` (psi) or ``"multi_step"`` (phi).
+
+    Returns:
+        an ``nn.Module`` mapping ``observation [B, 3, H, W]`` to latents ``[B, D]``; its
+        ``.env`` attribute holds the env name and constructor arguments it was trained on.
+    """
+    if kind not in ENCODER_KINDS:
+        raise ValueError(f"kind must be one of {ENCODER_KINDS}, got {kind!r}.")
+    path = Path(run_dir)
+    if path.is_dir():
+        path = path / f"{kind}_encoder.pt"
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no {kind} encoder at {path}: pass the out_dir of a finished `python "
+            "recipes/pretrain.py` run (it writes single_step_encoder.pt and multi_step_encoder.pt)."
+        )
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(blob, dict) or blob.get("format") != ENCODER_FORMAT:
+        raise ValueError(f"{path} is not an encoder saved by torchrl-simmetric.")
+    encoder = CoordConvEncoder(**blob["encoder_config"])
+    encoder.load_state_dict(blob["state_dict"])
+    encoder.env = blob["env"]
+    return encoder.to(device).eval()
+
+
+def _build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
+    return CoordConvEncoder(
+        observation_shape,
+        latent_dim=int(cfg.latent_dim),
+        hidden_channels=list(cfg.hidden_channels),
+        kernel_sizes=list(cfg.kernel_sizes),
+        pool_after=list(cfg.pool_after),
+    )
+
+
+def _make_logger(cfg: DictConfig, run_dir: Path):
+    if cfg.logger in (None, "none", ""):
+        return None
+    if cfg.logger == "tensorboard":
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise ImportError("logger=tensorboard needs the tensorboard package: pip install tensorboard") from None
+    if cfg.logger not in ("csv", "tensorboard"):
+        raise ValueError(f"logger must be csv, tensorboard or none, got {cfg.logger!r}.")
+    return get_logger(cfg.logger, logger_name=str(run_dir / "logs"), experiment_name="pretrain")
+
+
+def _dataset(cfg: DictConfig, run_dir: Path, device) -> Path:
+    """The dataset folder: ``cfg.dataset``, or one collected into the run folder."""
+    if cfg.dataset:
+        path = Path(cfg.dataset)
+        load_dataset_meta(path)  # fails early, with the fix, on a bad folder
+        return path
+    path = run_dir / "dataset"
+    if not (path / "meta.json").exists():
+        collect_dataset(
+            path,
+            env_name=cfg.env.name,
+            env_kwargs=env_kwargs(cfg.env),
+            num_transitions=int(cfg.num_transitions),
+            epsilon=float(cfg.epsilon),
+            num_envs=int(cfg.num_envs),
+            frames_per_batch=int(cfg.frames_per_batch),
+            seed=int(cfg.seed),
+            device=device,
+            overwrite=True,
+            progress=bool(cfg.progress),
+        )
+    return path
+
+
+def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
+    """The whole of ``recipes/pretrain.py``: data, psi, phi, analysis, summary.
+
+    Returns the summary written to ``out_dir/summary.json``.
+    """
+    started = time.perf_counter()
+    device = resolve_device(cfg.device)
+    run_dir = Path(cfg.out_dir)
+    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
+        raise FileExistsError(
+            f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
+    torch.manual_seed(int(cfg.seed))
+
+    # 1. Offline data (collected first when no dataset is given).
+    dataset_dir = _dataset(cfg, run_dir, device)
+    rb = load_dataset(dataset_dir, batch_size=int(cfg.batch_size), device=device)
+    env = make_dataset_env(dataset_dir)
+    env_record = {"name": rb.meta["env"]["name"], "kwargs": rb.meta["env"]["kwargs"]}
+    observation_shape = tuple(env.observation_spec["observation"].shape[-3:])
+    num_actions = int(env.action_spec.space.n)
+    logger = _make_logger(cfg, run_dir)
+    common = dict(
+        device=device, logger=logger, log_every=int(cfg.log_every),
+        checkpoint_every=int(cfg.checkpoint_every), autocast=cfg.autocast,
+        resume=bool(cfg.resume), progress=bool(cfg.progress),
+    )
+    summary: dict[str, Any] = {"dataset": str(dataset_dir), "env": env_record, "device": str(device)}
+
+    # 2. Single-step encoder psi: inverse dynamics (eq. 5).
+    ss = cfg.single_step
+    psi = _build_encoder(observation_shape, cfg.encoder).to(device)
+    psi_path = run_dir / "single_step_encoder.pt"
+    if cfg.resume and psi_path.exists():
+        psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
+        summary["single_step"] = json.loads((run_dir / "single_step_summary.json").read_text())
+    else:
+        head = InverseDynamicsHead(psi.latent_dim, num_actions).to(device)
+        forward = ForwardModel(psi.latent_dim, num_actions).to(device) if float(ss.forward_coef) > 0 else None
+        loss = InverseDynamicsLoss(psi, head, forward_model=forward, forward_coef=float(ss.forward_coef))
+        stage = Stage(
+            "single_step", loss, {"adam": torch.optim.Adam(loss.parameters(), lr=float(ss.lr))},
+            rb.sample, int(ss.steps),
+        )
+        summary["single_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "single_step.pt", **common)
+        save_encoder(psi, psi_path, kind="single_step", env=env_record)
+        atomic_write_json(run_dir / "single_step_summary.json", summary["single_step"])
+
+    # 3. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
+    ms = cfg.multi_step
+    psi.eval().requires_grad_(False)
+    phi = _build_encoder(observation_shape, cfg.encoder).to(device)
+    gaussian = ms.transition == "gaussian"
+    forward_model = (GaussianForwardModel if gaussian else ForwardModel)(phi.latent_dim, num_actions).to(device)
+    loss = RecursiveMetricLoss(
+        phi, forward_model, base_encoder=psi, num_actions=num_actions, gamma=float(ms.gamma),
+        action_reduction=ms.action_reduction, pairs=ms.pairs, distance_loss=ms.distance_loss,
+        transition=ms.transition, base_scale=ms.base_scale,
+    )
+    updater = SoftUpdate(loss, tau=float(ms.tau))
+    optimizers = {
+        "encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr)),
+        "forward_model": torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr)),
+    }
+    stage = Stage("multi_step", loss, optimizers, rb.sample, int(ms.steps), updater=updater)
+    summary["multi_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "multi_step.pt", **common)
+    save_encoder(phi, run_dir / "multi_step_encoder.pt", kind="multi_step", env=env_record)
+
+    # 4. What the representations attend to (paper Sec. 5.4).
+    if cfg.analysis.enabled:
+        from torchrl_simmetric.analysis.report import analyse_run
+
+        summary["analysis"] = analyse_run(run_dir, cfg.analysis, device=device, progress=bool(cfg.progress))
+
+    summary["wall_s"] = round(time.perf_counter() - started, 1)
+    summary["config"] = OmegaConf.to_container(cfg, resolve=True)
+    atomic_write_json(run_dir / "summary.json", summary)
+    return summary
