@@ -56,6 +56,7 @@ def test_corridor_distances_separate_outside_from_blocking():
     # An encoder that sees only the corridor ignores the outside obstacles entirely...
     blind = corridor_distances(ObstacleChannel(inside), obstacles, agent, block)
     assert blind["outside"] == 0.0 and blind["blocking"] == 2.0 and blind["ratio"] == 0.0
-    # ...while one that sees the whole map is moved by both.
+    assert blind["resampled_outside"] == 0.0 and blind["blocking_by_distance"] == [2.0] * (last - first)
+    # ...while one that sees the whole map is moved by both, equally per obstacle.
     full = corridor_distances(ObstacleChannel(), obstacles, agent, block)
-    assert full["outside"] > 0 and full["ratio"] > 1.0
+    assert full["outside"] == 2.0 and full["ratio"] == 1.0 and full["resampled_outside"] > 0

@@ -193,7 +193,7 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     if cfg.analysis.enabled:
         from torchrl_simmetric.analysis.report import analyse_run
 
-        summary["analysis"] = analyse_run(run_dir, cfg.analysis, device=device, progress=bool(cfg.progress))
+        summary["analysis"] = analyse_run(run_dir, cfg.analysis, device=device, progress=True)
 
     summary["wall_s"] = round(time.perf_counter() - started, 1)
     summary["config"] = OmegaConf.to_container(cfg, resolve=True)

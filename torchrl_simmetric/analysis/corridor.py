@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from torchrl_simmetric.analysis.attention import encode
+from torchrl_simmetric.analysis.attention import encode, obstacle_attention
 from torchrl_simmetric.envs import CorridorLayout, Nav2DEnv
 from torchrl_simmetric.envs.grid import render_observation
 
@@ -26,35 +26,42 @@ def corridor_states(num_states: int, *, grid_size: int = 20, num_obstacles: int 
 
 
 @torch.no_grad()
-def corridor_distances(encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor) -> dict:
-    """Mean latent l1 distance caused by (a) unreachable obstacles outside the corridor and
-    (b) obstacles that block it.
+def corridor_distances(
+    encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *, max_states: int = 48
+) -> dict:
+    """How much single obstacles outside and inside the corridor move a representation.
 
-    (a) pairs of clear-corridor states, which differ only in the outside obstacles;
-    (b) each clear state against itself with one obstacle added in the corridor, at every
-    distance from the agent (distance 1: fully blocked; further: partly blocked).
+    In (up to ``max_states``) clear-corridor states, an obstacle is added at one cell at a
+    time (:func:`~torchrl_simmetric.analysis.obstacle_attention`):
 
-    Returns ``{"outside": a, "blocking": b, "ratio": a / b, "blocking_by_distance": [...]}``.
+    * ``outside``: mean latent l1 change for a cell outside the walled corridor, which the
+      agent can never reach (ideally 0 for a controllability representation);
+    * ``blocking``: mean change for a cell inside the corridor, which blocks it (fully at
+      distance 1 from the agent, partly further away); ``blocking_by_distance`` per distance;
+    * ``ratio`` = outside / blocking;
+    * ``resampled_outside``: mean latent distance between two clear states, which differ in
+      all their outside obstacles (how tight the "clear" cluster of Fig. 4 is).
     """
-    clear = (block < 0).nonzero().flatten()
+    clear = (block < 0).nonzero().flatten()[:max_states]
     if len(clear) < 2:
         raise ValueError("corridor_distances needs at least 2 clear-corridor states; draw more states.")
     size = obstacles.shape[-1]
     row, first, last = CorridorLayout.geometry(size)
-    base_obs = render_observation(obstacles[clear], agent[clear], None)
-    z_clear = encode(encoder, base_obs)
-    outside = torch.cdist(z_clear, z_clear, p=1)
-    outside = outside[~torch.eye(len(clear), dtype=torch.bool)].mean()
-    by_distance = []
-    for k in range(1, last - first):
-        blocked = obstacles[clear].clone()
-        blocked[:, row, first + k] = True
-        z_blocked = encode(encoder, render_observation(blocked, agent[clear], None))
-        by_distance.append(float((z_blocked - z_clear).abs().sum(-1).mean()))
-    blocking = sum(by_distance) / len(by_distance)
+    attention = obstacle_attention(encoder, obstacles[clear], agent[clear])
+    structure = torch.zeros(size, size, dtype=torch.bool)
+    structure[row - 1 : row + 2, first - 1 : last + 2] = True
+    outside = attention[:, ~structure]
+    inside = attention[:, row, first + 1 : last + 1]  # distance k = 1 .. last - first
+    outside_mean = float(outside[~outside.isnan()].mean())
+    by_distance = [float(v) for v in inside.nanmean(0)]
+    blocking = float(inside.nanmean())
+    z = encode(encoder, render_observation(obstacles[clear], agent[clear], None))
+    pairwise = torch.cdist(z, z, p=1)[~torch.eye(len(clear), dtype=torch.bool)]
     return {
-        "outside": float(outside),
+        "outside": outside_mean,
         "blocking": blocking,
-        "ratio": float(outside) / max(blocking, 1e-12),
+        "ratio": outside_mean / max(blocking, 1e-12),
         "blocking_by_distance": by_distance,
+        "resampled_outside": float(pairwise.mean()),
+        "num_states": len(clear),
     }

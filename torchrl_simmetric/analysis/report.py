@@ -102,7 +102,8 @@ def _plot_tsne(embeddings: dict[str, np.ndarray], block: torch.Tensor, path: Pat
 
 def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
-    ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them."""
+    ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
+    ``progress``, print the attention table and the corridor ratios as they are computed."""
     from sklearn.manifold import TSNE
 
     from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
@@ -152,9 +153,9 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
         if progress:
             for kind, dist in distances.items():
                 print(
-                    f"{NAMES[kind]}: latent distance from unreachable outside obstacles / from "
-                    f"corridor-blocking obstacles = {dist['outside']:.4g} / {dist['blocking']:.4g} "
-                    f"= {dist['ratio']:.3f}"
+                    f"{NAMES[kind]}: latent change from one unreachable obstacle outside the "
+                    f"corridor / from one obstacle blocking it = {dist['outside']:.4g} / "
+                    f"{dist['blocking']:.4g} = {dist['ratio']:.3f}"
                 )
     atomic_write_json(run_dir / "analysis.json", result)
     return result

@@ -264,19 +264,16 @@ class Nav2DEnv(EnvBase):
             self._steps[idx] = 0
             self._started[idx] = True
         flags = torch.zeros(self._num_worlds, 1, dtype=torch.bool, device=self.device)
-        # On a partial reset only the reset rows are rendered: TorchRL keeps the other rows of
-        # the caller's tensordict (see _reset_proc_data and EnvBase's own merge).
-        rows = idx if mask is not None else None
-        return self._output(rows, done=flags, terminated=flags.clone(), truncated=flags.clone())
+        return self._output(done=flags, terminated=flags.clone(), truncated=flags.clone())
 
     def _reset_proc_data(self, tensordict, tensordict_reset):
-        """Merge a partial reset into ``tensordict`` by copying only the reset worlds' rows.
+        """Merge a partial reset into ``tensordict`` without TorchRL's generic ``where``.
 
-        TorchRL's generic merge is a ``where`` over every entry of the batch; for the large
-        image observation that costs more than the step itself, so when only some worlds
-        reset, the reset entries are written as copies of the old tensors with the reset rows
-        replaced (never in place: the old tensors are still referenced by the previous step's
-        ``"next"``). Entries absent from the reset output are left as they were.
+        The env is stateful and ``_reset`` returns the current state of *every* world (the
+        reset ones and the others alike), so the reset output can replace the entries of the
+        caller's tensordict as they are. TorchRL's generic merge would instead run a ``where``
+        over every entry of the batch, which for the image observation costs more than the
+        step itself. Entries absent from the reset output are left as they were.
         """
         reset = None if tensordict is None else tensordict.get("_reset", None)
         if reset is None or bool(reset.all()):
@@ -284,28 +281,16 @@ class Nav2DEnv(EnvBase):
         self._complete_done(self.full_done_spec, tensordict_reset)
         self._reset_check_done(tensordict, tensordict_reset)
         tensordict.pop("_reset")
-        rows = reset.reshape(tensordict.shape).nonzero(as_tuple=True)
-        for key, value in tensordict_reset.items():
-            old = tensordict.get(key, None)
-            if old is None:
-                tensordict.set(key, value)
-            else:
-                tensordict.set(key, old.index_put(rows, value[rows]))
-        self._last_observation = tensordict.get("observation")
+        tensordict.update(tensordict_reset)
         return tensordict
 
-    def _output(self, rows: torch.Tensor | None = None, **entries) -> TensorDictBase:
-        """The env's current worlds as a tensordict; with ``rows``, only those rows of the
-        observation are filled (the others are left uninitialised)."""
+    def _output(self, **entries) -> TensorDictBase:
+        """The env's current worlds as a tensordict (plus ``entries``)."""
         size, n = self.grid_size, self._num_worlds
-        if rows is None:
-            obs = self._static_obs.clone()
-        else:
-            obs = self._static_obs.new_empty(self._static_obs.shape)
-            obs[rows] = self._static_obs[rows]
+        obs = self._static_obs.clone()
         flat = (self._agent[:, 0] * size + self._agent[:, 1]).unsqueeze(-1)
         obs.view(n, 3, size * size)[:, 1].scatter_(1, flat, 1.0)
-        self._last_observation = obs if rows is None else None
+        self._last_observation = obs
         entries.update(
             observation=obs, achieved_goal=self._agent.clone(), desired_goal=self._goal.clone()
         )
