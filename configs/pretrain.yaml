@@ -21,12 +21,12 @@ encoder:                    # CoordConv encoder, shared layout for psi and phi (
 
 batch_size: 128             # paper: 128
 single_step:                # psi + inverse model ID, eq. 5
-  steps: 2_000              # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to
+  steps: 1_800              # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to
                             # ~0.98 after a plateau of ~1,100 steps at this lr
   lr: 2e-4                  # paper: 2e-4
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
-  steps: 2_500              # paper: 500_000 (preset=paper)
+  steps: 2_300              # paper: 500_000 (preset=paper)
   lr: 1e-4                  # paper: 1e-4
   tau: 0.005                # paper: 0.005 (SoftUpdate)
   gamma: 0.75               # paper: 0.75

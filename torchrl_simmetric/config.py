@@ -6,7 +6,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["env_kwargs", "resolve_device", "to_yaml"]
+__all__ = ["collect_from_config", "env_kwargs", "resolve_device", "to_yaml"]
 
 #: Keys of an ``env`` config group that are not constructor arguments.
 _ENV_META_KEYS = ("name",)
@@ -30,3 +30,26 @@ def resolve_device(device: str | None) -> torch.device:
 
 def to_yaml(cfg: DictConfig) -> str:
     return OmegaConf.to_yaml(cfg, resolve=True)
+
+
+def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: torch.device | None = None):
+    """Collect a dataset with a recipe config's collection keys (``env``, ``num_transitions``,
+    ``epsilon``, ``num_envs``, ``frames_per_batch``, ``seed``, ``progress``), recording the
+    resolved config in the folder. Shared by ``recipes/collect.py`` and ``recipes/pretrain.py``."""
+    from torchrl_simmetric.data import collect_dataset
+
+    return collect_dataset(
+        out_dir,
+        env_name=cfg.env.name,
+        env_kwargs=env_kwargs(cfg.env),
+        num_transitions=int(cfg.num_transitions),
+        epsilon=float(cfg.epsilon),
+        num_envs=int(cfg.num_envs),
+        frames_per_batch=int(cfg.frames_per_batch),
+        seed=int(cfg.seed),
+        device=device if device is not None else resolve_device(cfg.device),
+        overwrite=overwrite,
+        progress=bool(cfg.progress),
+        extra_files={"config.yaml": to_yaml(cfg)},
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )

@@ -13,8 +13,8 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
-from torchrl_simmetric.config import env_kwargs, resolve_device, to_yaml
-from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
+from torchrl_simmetric.config import collect_from_config, resolve_device, to_yaml
+from torchrl_simmetric.data import load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
 from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLoss
 from torchrl_simmetric.training import Stage, train_stage
@@ -103,19 +103,7 @@ def _dataset(cfg: DictConfig, run_dir: Path, device) -> Path:
         return path
     path = run_dir / "dataset"
     if not (path / "meta.json").exists():
-        collect_dataset(
-            path,
-            env_name=cfg.env.name,
-            env_kwargs=env_kwargs(cfg.env),
-            num_transitions=int(cfg.num_transitions),
-            epsilon=float(cfg.epsilon),
-            num_envs=int(cfg.num_envs),
-            frames_per_batch=int(cfg.frames_per_batch),
-            seed=int(cfg.seed),
-            device=device,
-            overwrite=True,
-            progress=bool(cfg.progress),
-        )
+        collect_from_config(cfg, path, overwrite=True, device=device)
     return path
 
 

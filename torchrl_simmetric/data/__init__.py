@@ -9,17 +9,22 @@ from torchrl_simmetric.data.dataset import (
     make_dataset_env,
     make_expert_policy,
 )
+from torchrl_simmetric.data.her import HER_STRATEGIES, GoalReplayBuffer, goal_reached, sparse_goal_reward
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec, Nav2DDecoder
 
 __all__ = [
     "CODECS",
     "DatasetError",
     "ExpertPolicy",
+    "GoalReplayBuffer",
+    "HER_STRATEGIES",
     "Nav2DCodec",
     "Nav2DDecoder",
     "collect_dataset",
+    "goal_reached",
     "load_dataset",
     "load_dataset_meta",
     "make_dataset_env",
     "make_expert_policy",
+    "sparse_goal_reward",
 ]

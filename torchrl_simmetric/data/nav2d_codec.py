@@ -68,31 +68,47 @@ class Nav2DDecoder(Transform):
     """Replay-buffer transform: compact Nav2D records -> the paper's observations.
 
     Renders ``"observation"`` and ``("next", "observation")`` as float32 ``[B, 3, H, W]`` in
-    {-1, 1} with the goal channel masked (-1), from the episode's obstacle map (looked up in
-    a memory-mapped table, so only the sampled episodes are read) and the stored agent
-    cells. Casts the action and cells to int64 and the reward to float32, as the env emits
-    them, and moves the batch to ``device``.
+    {-1, 1} from the obstacle map and the stored agent cells, the goal channel either masked
+    (-1, the offline datasets) or drawn at ``"desired_goal"`` (hindsight replay, where the goal
+    may have been relabelled). Casts the action and cells to int64 and the reward to float32,
+    as the env emits them, and moves the batch to ``device``.
 
     Args:
-        obstacles: bool ``[E, H, W]`` obstacle map of every episode (a memory-mapped tensor).
+        obstacles: bool ``[E, H, W]`` obstacle map of every episode (a memory-mapped tensor,
+            indexed by the records' ``"episode"``, so only the sampled episodes are read), or
+            None when every record carries its own ``"obstacles"``.
+
+    Keyword Args:
+        show_goal: render the goal channel from ``"desired_goal"`` instead of masking it.
         device: where sampled batches go (default: CPU).
     """
 
-    def __init__(self, obstacles: torch.Tensor, device: torch.device | str | None = None):
+    def __init__(
+        self,
+        obstacles: torch.Tensor | None = None,
+        *,
+        show_goal: bool = False,
+        device: torch.device | str | None = None,
+    ):
         super().__init__()
         self.obstacles = obstacles
+        self.show_goal = show_goal
         self.out_device = torch.device(device) if device is not None else torch.device("cpu")
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         dev = self.out_device
         episode = tensordict.get("episode").long()
-        obstacles = self.obstacles[episode.reshape(-1)].to(dev)
         shape = episode.shape
+        if self.obstacles is None:
+            obstacles = tensordict.get("obstacles").reshape(-1, *tensordict.get("obstacles").shape[-2:]).to(dev)
+        else:
+            obstacles = self.obstacles[episode.reshape(-1)].to(dev)
         agent = tensordict.get("achieved_goal").reshape(-1, 2).to(dev, torch.int64)
         nxt_agent = tensordict.get(("next", "achieved_goal")).reshape(-1, 2).to(dev, torch.int64)
         goal = tensordict.get("desired_goal").to(dev, torch.int64)
-        obs = render_observation(obstacles, agent, None)
-        nxt_obs = render_observation(obstacles, nxt_agent, None)
+        shown = goal.reshape(-1, 2) if self.show_goal else None
+        obs = render_observation(obstacles, agent, shown)
+        nxt_obs = render_observation(obstacles, nxt_agent, shown)
         nxt = tensordict.get("next")
         out = TensorDict(
             {

@@ -1,19 +1,17 @@
 """The single-step (inverse dynamics) objective, paper eq. 5."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.objectives import LossModule
+
+from torchrl_simmetric.objectives.common import TransitionLoss
 
 __all__ = ["InverseDynamicsLoss"]
 
 
-class InverseDynamicsLoss(LossModule):
+class InverseDynamicsLoss(TransitionLoss):
     """Inverse-dynamics loss for the single-step encoder psi (paper eq. 5).
 
     ``loss_inverse = CE(a, ID(psi(x), psi(x')))``: the cross-entropy of the action that
@@ -46,16 +44,6 @@ class InverseDynamicsLoss(LossModule):
         ['accuracy', 'loss_inverse']
     """
 
-    @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads; change them with :meth:`set_keys`."""
-
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        next_observation: NestedKey = ("next", "observation")
-
-    default_keys = _AcceptedKeys
-
     def __init__(
         self,
         encoder: nn.Module,
@@ -69,14 +57,6 @@ class InverseDynamicsLoss(LossModule):
         self.inverse_model = inverse_model
         self.forward_model = forward_model
         self.forward_coef = float(forward_coef)
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        keys = self.tensor_keys
-        return [keys.observation, keys.action, keys.next_observation]
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys

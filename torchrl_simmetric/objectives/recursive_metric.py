@@ -1,15 +1,14 @@
 """The multi-step objective: recursive state similarity metrics, paper eqs. 2-4."""
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.objectives import LossModule
+
+from torchrl_simmetric.objectives.common import TransitionLoss
 
 __all__ = ["RecursiveMetricLoss", "reduce_actions"]
 
@@ -36,7 +35,7 @@ def _check_choice(name: str, value, choices) -> None:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}.")
 
 
-class RecursiveMetricLoss(LossModule):
+class RecursiveMetricLoss(TransitionLoss):
     """Learn an encoder phi whose latent l1 distances follow a recursive state similarity
     metric (paper Sec. 4.1-4.2, Algorithm 1).
 
@@ -87,16 +86,6 @@ class RecursiveMetricLoss(LossModule):
         (mean d_hat) and ``"latent_distance"`` (mean ``||phi(x) - phi(y)||_1``).
     """
 
-    @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads; change them with :meth:`set_keys`."""
-
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        next_observation: NestedKey = ("next", "observation")
-
-    default_keys = _AcceptedKeys
-
     encoder_network: nn.Module
     encoder_network_params: TensorDictParams
     target_encoder_network_params: TensorDictParams
@@ -145,14 +134,6 @@ class RecursiveMetricLoss(LossModule):
         self.distance_loss = distance_loss
         self.transition = transition
         self.base_scale = base_scale
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        keys = self.tensor_keys
-        return [keys.observation, keys.action, keys.next_observation]
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
 
     # ------------------------------------------------------------------ distances
     def _pairwise(self, a: torch.Tensor, b: torch.Tensor, perm: torch.Tensor | None, p: float = 1.0) -> torch.Tensor:

@@ -1,0 +1,109 @@
+"""Hindsight relabelling, checked property by property on small buffers fed by a collector."""
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage
+
+from torchrl_simmetric.data import make_expert_policy
+from torchrl_simmetric.data.her import GoalReplayBuffer
+from torchrl_simmetric.envs import Nav2DEnv
+
+ENV = dict(grid_size=8, num_obstacles=4, min_goal_dist=4, max_steps=20)
+
+
+def collect(num_envs=4, batches=6, steps=10, seed=0):
+    """Collector batches [N, T] from a batched env (several envs writing at once)."""
+    torch.manual_seed(seed)
+    env = Nav2DEnv(**ENV, batch_size=(num_envs,), seed=seed)
+    collector = Collector(
+        env, make_expert_policy(env, epsilon=0.7), frames_per_batch=num_envs * steps,
+        total_frames=num_envs * steps * batches, auto_register_policy_transforms=False,
+    )
+    out = [b.clone() for b in collector]
+    collector.shutdown()
+    return out
+
+
+def episodes_of(batches):
+    """traj id -> its transitions in time order (the reference, built from the raw batches)."""
+    episodes = {}
+    for batch in batches:
+        for env in range(batch.shape[0]):
+            for t in range(batch.shape[1]):
+                tr = batch[env, t]
+                episodes.setdefault(int(tr["collector", "traj_ids"]), []).append(tr)
+    return episodes
+
+
+def fill(strategy, her_ratio=1.0):
+    batches = collect()
+    rb = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8, strategy=strategy, her_ratio=her_ratio)
+    for batch in batches:
+        rb.extend_episodes(batch)
+    return rb, episodes_of(batches)
+
+
+def finished(episode):
+    return bool(episode[-1]["next", "done"])
+
+
+def test_only_finished_episodes_are_stored_and_each_is_contiguous():
+    rb, episodes = fill("future")
+    done_lengths = {k: len(v) for k, v in episodes.items() if finished(v)}
+    assert len(rb) == sum(done_lengths.values())
+    stored = rb.storage[: len(rb)]
+    traj = stored["episode"].long()
+    # Each episode occupies one contiguous block of storage, in time order.
+    changes = (traj[1:] != traj[:-1]).sum().item() + 1
+    assert changes == len(done_lengths) == len(traj.unique())
+    for k, length in done_lengths.items():
+        idx = (traj == k).nonzero().flatten()
+        assert len(idx) == length and (idx.diff() == 1).all()
+
+
+@pytest.mark.parametrize("strategy", ["future", "final"])
+def test_relabelled_goals_come_from_the_same_episode(strategy):
+    rb, episodes = fill(strategy)
+    for _ in range(5):
+        batch = rb.sample(64)
+        for i in range(64):
+            episode = episodes[int(batch["episode"][i])]
+            cells = [tuple(tr["next", "achieved_goal"].tolist()) for tr in episode]
+            # Where the sampled transition sits in its episode.
+            here = [t for t, tr in enumerate(episode) if tr["achieved_goal"].tolist() == batch["achieved_goal"][i].tolist()
+                    and int(tr["action"]) == int(batch["action"][i])]
+            goal = tuple(batch["desired_goal"][i].tolist())
+            if strategy == "final":
+                assert goal == cells[-1]
+            else:
+                assert any(goal in cells[t:] for t in here), (goal, cells)
+
+
+def test_reward_terminated_done_and_goal_channel_are_recomputed():
+    rb, _ = fill("future")
+    batch = rb.sample(256)
+    reached = (batch["next", "achieved_goal"] == batch["desired_goal"]).all(-1, keepdim=True)
+    assert reached.any(), "future relabelling must produce transitions that reach their goal"
+    assert torch.equal(batch["next", "terminated"], reached)
+    assert torch.equal(batch["next", "reward"], reached.float() - 1)
+    assert torch.equal(batch["next", "done"], reached | batch["next", "truncated"])
+    rows = torch.arange(256)
+    for key in ("observation", ("next", "observation")):
+        goal_channel = batch[key][:, 2]
+        assert (goal_channel[rows, batch["desired_goal"][:, 0], batch["desired_goal"][:, 1]] == 1).all()
+        assert ((goal_channel > 0).flatten(1).sum(-1) == 1).all()
+    agent = batch["next", "achieved_goal"]
+    assert (batch["next", "observation"][rows, 1, agent[:, 0], agent[:, 1]] == 1).all()
+
+
+def test_her_ratio_zero_keeps_the_original_goals():
+    rb, episodes = fill("future", her_ratio=0.0)
+    batch = rb.sample(128)
+    for i in range(128):
+        episode = episodes[int(batch["episode"][i])]
+        assert batch["desired_goal"][i].tolist() == episode[0]["desired_goal"].tolist()
+
+
+def test_unknown_strategy_is_refused():
+    with pytest.raises(ValueError, match="unknown HER strategy 'last'.*'final'"):
+        GoalReplayBuffer(LazyTensorStorage(10), grid_size=8, strategy="last")

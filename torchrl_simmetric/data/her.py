@@ -1,0 +1,142 @@
+"""Hindsight experience replay for batched goal-reaching envs, on TorchRL's ``HERReplayBuffer``.
+
+TorchRL's buffer finds episodes as contiguous runs of storage between done flags, takes the
+new goal from the ``achieved_goal`` of a transition, and recomputes only the reward. Three
+things go wrong with a batched collector and a goal drawn in the observation:
+
+1. transitions of several envs interleave in storage, so a "same-episode" goal can come from
+   another env's episode;
+2. a transition that reaches its relabelled goal keeps ``terminated=False`` and goes on
+   bootstrapping;
+3. the goal drawn in the image stays the old one.
+
+:class:`GoalReplayBuffer` fixes each: finished episodes are written whole (so each episode
+is contiguous and TorchRL's own episode logic is right), the new goal is the *next*
+achieved goal of the source transition (the position the agent reached, as HER defines it),
+``terminated`` / ``done`` are recomputed with the reward, and the observations are rendered at
+sample time from the (relabelled) ``desired_goal``.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import HERReplayBuffer
+from torchrl.data.replay_buffers.her import HindsightStrategy
+
+from torchrl_simmetric.data.nav2d_codec import Nav2DCodec, Nav2DDecoder
+
+__all__ = ["GoalReplayBuffer", "goal_reached", "sparse_goal_reward", "HER_STRATEGIES"]
+
+HER_STRATEGIES = tuple(s.value for s in HindsightStrategy)
+
+
+def goal_reached(tensordict: TensorDictBase) -> torch.Tensor:
+    """bool ``[*B, 1]``: the transition ends on its desired goal (cells compared exactly)."""
+    reached = tensordict.get(("next", "achieved_goal")) == tensordict.get("desired_goal")
+    return reached.all(-1, keepdim=True)
+
+
+def sparse_goal_reward(tensordict: TensorDictBase) -> torch.Tensor:
+    """The Nav2D reward: 0 on reaching the goal, -1 otherwise (float32 ``[*B, 1]``)."""
+    return goal_reached(tensordict).to(torch.float32) - 1.0
+
+
+class GoalReplayBuffer(HERReplayBuffer):
+    """HER replay buffer fed by a (batched) TorchRL collector.
+
+    Write collector batches with :meth:`extend_episodes`: each env's transitions wait until
+    its episode ends and are then written as one contiguous block. Sampling relabels a
+    fraction ``her_ratio`` of the batch with a goal reached later in the same episode
+    (``strategy="future"``) or at its end (``"final"``, the paper's code), recomputes
+    reward, ``terminated`` and ``done`` for every sampled transition, and renders the
+    observations with the goal they now carry.
+
+    Records are stored compactly (cells, flags and each transition's obstacle map, about 420
+    bytes for a 20x20 grid instead of 9.6 KB of float images).
+
+    Args:
+        storage: a TorchRL 1-D storage, e.g. ``LazyTensorStorage(1_000_000)``.
+
+    Keyword Args:
+        grid_size: of the Nav2D env whose transitions are stored.
+        strategy: ``"future"`` (default), ``"final"``, ``"episode"`` or ``"random"``.
+        her_ratio: share of each batch that is relabelled (default 0.8).
+        batch_size: default sample size.
+        device: where sampled batches are rendered.
+        reward_fn: reward of a (relabelled) transition; the Nav2D sparse reward by default.
+    """
+
+    def __init__(
+        self,
+        storage,
+        *,
+        grid_size: int,
+        strategy: str = "future",
+        her_ratio: float = 0.8,
+        batch_size: int | None = None,
+        device: str | torch.device | None = None,
+        reward_fn=sparse_goal_reward,
+    ):
+        if str(strategy) not in HER_STRATEGIES:
+            raise ValueError(
+                f"unknown HER strategy {strategy!r}: choose one of {list(HER_STRATEGIES)} "
+                "(the paper's code relabels with the episode's final position: 'final')."
+            )
+        super().__init__(
+            reward_fn=reward_fn,
+            her_ratio=her_ratio,
+            strategy=strategy,
+            achieved_goal_key=("next", "achieved_goal"),
+            storage=storage,
+            batch_size=batch_size,
+        )
+        # Not a buffer transform: TorchRL applies those before the relabelling, and the image
+        # must show the relabelled goal.
+        self.decoder = Nav2DDecoder(None, show_goal=True, device=device)
+        self.codec = Nav2DCodec({"grid_size": grid_size})
+        self._pending: dict[int, list[TensorDictBase]] = {}
+
+    def extend_episodes(self, batch: TensorDictBase) -> int:
+        """Store the finished episodes of a collector batch ``[N, T]`` (or ``[T]``).
+
+        Transitions of episodes still running are kept aside and written when they end.
+        Returns the number of transitions written.
+        """
+        if batch.ndim == 1:
+            batch = batch.unsqueeze(0)
+        records = self._records(batch)
+        written = 0
+        done = batch.get(("next", "done")).reshape(batch.shape)
+        for env in range(batch.shape[0]):
+            row, row_done = records[env], done[env]
+            ends = row_done.nonzero().flatten().tolist()
+            start = 0
+            for end in ends:
+                episode = self._pending.pop(env, []) + [row[start : end + 1]]
+                block = torch.cat(episode) if len(episode) > 1 else episode[0]
+                self.extend(block)
+                written += len(block)
+                start = end + 1
+            if start < row.shape[0]:
+                self._pending.setdefault(env, []).append(row[start:].clone())
+        return written
+
+    def _records(self, batch: TensorDictBase) -> TensorDictBase:
+        flat = batch.reshape(-1)
+        episode = flat.get(("collector", "traj_ids"), None)
+        if episode is None:
+            episode = torch.zeros(flat.shape, dtype=torch.int64)
+        record = self.codec.transition_record(flat, episode)
+        record.set("obstacles", flat.get("observation")[..., 0, :, :] > 0)
+        return record.reshape(batch.shape)
+
+    def _sample(self, batch_size: int):
+        data, info = super()._sample(batch_size)
+        # TorchRL recomputed the reward of the relabelled rows; the episode end follows the
+        # goal too: a transition that reaches its (new) goal must stop bootstrapping.
+        reached = goal_reached(data)
+        with data.unlock_():
+            data.set_(("next", "terminated"), reached)
+            data.set_(("next", "done"), reached | data.get(("next", "truncated")))
+            data.set_(("next", "reward"), self.reward_fn(data).to(data.get(("next", "reward")).dtype))
+        return self.decoder(data), info
