@@ -1,0 +1,32 @@
+"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4."""
+import torch
+
+from torchrl_simmetric.dqn import greedy_success_rate, train_dqn_her
+from torchrl_simmetric.envs import Nav2DEnv
+from torchrl_simmetric.modules import CoordConvEncoder
+
+EMPTY_8x8 = dict(grid_size=8, num_obstacles=0, min_goal_dist=4, max_steps=30)
+
+
+def test_greedy_success_rate_against_hand_computed_outcomes():
+    env = Nav2DEnv(**EMPTY_8x8, batch_size=(64,))
+    assert greedy_success_rate(lambda td: td.set("action", env.expert_action(td)), env, seed=3) == 1.0
+    # Always moving row+1 reaches the goal exactly when it lies straight below the start.
+    env.set_seed(3)
+    td = env.reset()
+    start, goal = td["achieved_goal"], td["desired_goal"]
+    expected = ((start[:, 1] == goal[:, 1]) & (goal[:, 0] > start[:, 0])).float().mean().item()
+    down = greedy_success_rate(lambda td: td.set("action", torch.zeros(64, dtype=torch.int64)), env, seed=3)
+    assert down == expected
+
+
+def test_dqn_her_from_scratch_solves_an_empty_8x8_grid():
+    torch.manual_seed(0)
+    encoder = CoordConvEncoder((3, 8, 8), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
+    out = train_dqn_her(
+        encoder, env_kwargs=EMPTY_8x8, total_steps=4000, num_envs=4, steps_per_batch=4, lr=1e-3,
+        eps_steps=1000, eval_every=500, warmup_steps=200, strategy="future", seed=0,
+    )
+    assert out["env_steps"] >= 4000
+    assert out["best_eval_success_rate"] >= 0.9, out["history"]
+    assert out["eval_success_rate"] >= 0.9, out["history"]

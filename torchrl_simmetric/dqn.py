@@ -1,0 +1,158 @@
+"""Double DQN + hindsight experience replay from TorchRL parts (paper Sec. 5.3, appendix A.3).
+
+Work in progress: the training loop and the greedy evaluation; the Hydra recipe, checkpoints
+and the Fig. 2 sweep are still to come (issue 4).
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, SoftUpdate
+
+from torchrl_simmetric.data.her import GoalReplayBuffer
+from torchrl_simmetric.envs import Nav2DEnv
+from torchrl_simmetric.modules import mlp
+
+__all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "train_dqn_her"]
+
+
+class QNetwork(nn.Module):
+    """``observation -> Q values [B, num_actions]``: an encoder and a head with one hidden
+    layer of 256 ReLU units (the released code's DQN head)."""
+
+    def __init__(self, encoder: nn.Module, num_actions: int, hidden: int = 256):
+        super().__init__()
+        self.encoder = encoder
+        self.head = mlp(encoder.latent_dim, num_actions, hidden)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encoder(observation)).float()
+
+
+def make_q_actor(env: Nav2DEnv, encoder: nn.Module, hidden: int = 256) -> QValueActor:
+    """A TorchRL :class:`~torchrl.modules.QValueActor` (greedy action, action values)."""
+    return QValueActor(
+        QNetwork(encoder, env.NUM_ACTIONS, hidden), in_keys=["observation"], spec=env.action_spec_unbatched
+    )
+
+
+@torch.no_grad()
+def greedy_success_rate(actor: QValueActor, env: Nav2DEnv, seed: int) -> float:
+    """Share of the env's worlds whose first episode, played greedily, reaches the goal.
+    The env is reseeded, so the same worlds are evaluated every time."""
+    env.set_seed(seed)
+    td = env.reset()
+    finished = torch.zeros(env.batch_size, dtype=torch.bool, device=env.device)
+    success = torch.zeros_like(finished)
+    for _ in range(env.max_steps):
+        td = env.step(actor(td))["next"]
+        terminated = td.get("terminated").squeeze(-1)
+        success |= terminated & ~finished
+        finished |= td.get("done").squeeze(-1)
+        if bool(finished.all()):
+            break
+    return float(success.float().mean())
+
+
+def train_dqn_her(
+    encoder: nn.Module,
+    *,
+    env_kwargs: dict,
+    total_steps: int,
+    num_envs: int = 1,
+    steps_per_batch: int = 1,
+    updates_per_step: float = 1.0,
+    batch_size: int = 32,
+    lr: float = 1e-4,
+    gamma: float = 0.99,
+    tau: float = 0.005,
+    eps_init: float = 0.9,
+    eps_end: float = 0.2,
+    eps_steps: int = 10_000,
+    capacity: int = 1_000_000,
+    strategy: str = "final",
+    her_ratio: float = 0.8,
+    warmup_steps: int = 256,
+    eval_every: int = 1000,
+    eval_episodes: int = 50,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    log=None,
+) -> dict:
+    """Train double DQN with HER on Nav2D; returns the training history and final figures."""
+    device = torch.device(device)
+    torch.manual_seed(seed)
+    env = Nav2DEnv(**env_kwargs, batch_size=(num_envs,), seed=seed, device=device)
+    eval_env = Nav2DEnv(**env_kwargs, batch_size=(eval_episodes,), seed=seed + 10_000, device=device)
+    actor = make_q_actor(env, encoder).to(device)
+    exploration = EGreedyModule(env.action_spec, eps_init=eps_init, eps_end=eps_end, annealing_num_steps=eps_steps)
+    policy = TensorDictSequential(actor, exploration)
+    collector = Collector(
+        env, policy, frames_per_batch=num_envs * steps_per_batch, total_frames=total_steps,
+        device=device, auto_register_policy_transforms=False,
+    )
+    rb = GoalReplayBuffer(
+        LazyTensorStorage(capacity), grid_size=env.grid_size, strategy=strategy,
+        her_ratio=her_ratio, batch_size=batch_size, device=device,
+    )
+    loss = DQNLoss(
+        actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=env.action_spec_unbatched
+    )
+    loss.make_value_estimator(gamma=gamma)
+    updater = SoftUpdate(loss, tau=tau)
+    optim = torch.optim.Adam(loss.parameters(), lr=lr)
+
+    def update(batch):
+        out = loss(batch)
+        optim.zero_grad(set_to_none=True)
+        out["loss"].backward()
+        optim.step()
+        updater.step()
+        return out["loss"].detach()
+
+    recent = deque(maxlen=100)
+    history = []
+    steps, updates_due, last_eval = 0, 0.0, 0
+    started = time.perf_counter()
+    last_loss = float("nan")
+    for batch in collector:
+        frames = batch.numel()
+        steps += frames
+        exploration.step(frames)
+        rb.extend_episodes(batch)
+        done = batch.get(("next", "done")).squeeze(-1)
+        recent.extend(batch.get(("next", "terminated")).squeeze(-1)[done].tolist())
+        if len(rb) >= warmup_steps:
+            updates_due += frames * updates_per_step
+            while updates_due >= 1:
+                last_loss = float(update(rb.sample()))
+                updates_due -= 1
+        if steps - last_eval >= eval_every or steps >= total_steps:
+            last_eval = steps
+            row = {
+                "env_steps": steps,
+                "success_rate": sum(recent) / max(len(recent), 1),
+                "eval_success_rate": greedy_success_rate(actor, eval_env, seed + 10_000),
+                "loss": last_loss,
+                "epsilon": float(exploration.eps),
+                "wall_s": time.perf_counter() - started,
+            }
+            history.append(row)
+            if log is not None:
+                log(row)
+    collector.shutdown()
+    return {
+        "env_steps": steps,
+        "final_success_rate": sum(recent) / max(len(recent), 1),
+        "eval_success_rate": history[-1]["eval_success_rate"] if history else float("nan"),
+        "best_eval_success_rate": max((h["eval_success_rate"] for h in history), default=float("nan")),
+        "wall_s": time.perf_counter() - started,
+        "history": history,
+    }
