@@ -1,7 +1,7 @@
 """Double DQN + hindsight experience replay from TorchRL parts (paper Sec. 5.3, appendix A.3).
 
-Work in progress: the training loop and the greedy evaluation; the Hydra recipe, checkpoints
-and the Fig. 2 sweep are still to come (issue 4).
+The training loop, the greedy evaluation and ``run_dqn_her`` behind ``recipes/dqn_her.py``.
+Still to come (issue 4): checkpoints / resume and the Fig. 2 sweep.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.modules import mlp
 
-__all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "train_dqn_her"]
+__all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "run_dqn_her", "train_dqn_her"]
 
 
 class QNetwork(nn.Module):
@@ -117,7 +117,9 @@ def train_dqn_her(
         updater.step()
         return out["loss"].detach()
 
-    recent = deque(maxlen=100)
+    recent = deque(maxlen=100)  # success of the last 100 training episodes
+    returns = deque(maxlen=100)
+    running_return = torch.zeros(num_envs)
     history = []
     steps, updates_due, last_eval = 0, 0.0, 0
     started = time.perf_counter()
@@ -127,8 +129,13 @@ def train_dqn_her(
         steps += frames
         exploration.step(frames)
         rb.extend_episodes(batch)
-        done = batch.get(("next", "done")).squeeze(-1)
-        recent.extend(batch.get(("next", "terminated")).squeeze(-1)[done].tolist())
+        done = batch.get(("next", "done")).reshape(num_envs, -1).cpu()
+        reward = batch.get(("next", "reward")).reshape(num_envs, -1).cpu()
+        recent.extend(batch.get(("next", "terminated")).reshape(num_envs, -1)[done.to(device)].tolist())
+        for t in range(done.shape[1]):
+            running_return += reward[:, t]
+            returns.extend(running_return[done[:, t]].tolist())
+            running_return[done[:, t]] = 0.0
         if len(rb) >= warmup_steps:
             updates_due += frames * updates_per_step
             while updates_due >= 1:
@@ -139,6 +146,7 @@ def train_dqn_her(
             row = {
                 "env_steps": steps,
                 "success_rate": sum(recent) / max(len(recent), 1),
+                "episode_return": sum(returns) / max(len(returns), 1),
                 "eval_success_rate": greedy_success_rate(actor, eval_env, seed + 10_000),
                 "loss": last_loss,
                 "epsilon": float(exploration.eps),
@@ -156,3 +164,86 @@ def train_dqn_her(
         "wall_s": time.perf_counter() - started,
         "history": history,
     }
+
+
+def run_dqn_her(cfg) -> dict:
+    """The whole of ``recipes/dqn_her.py``: check the inputs, build the Q-network's encoder
+    (random, or psi / phi from a pretraining run), train, log, write ``summary.json``."""
+    import json
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+    from torchrl.record.loggers import get_logger
+
+    from torchrl_simmetric.config import env_kwargs as kwargs_of, resolve_device, to_yaml
+    from torchrl_simmetric.data.her import HER_STRATEGIES
+    from torchrl_simmetric.modules import CoordConvEncoder
+    from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
+    from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
+
+    # 1. Inputs, checked before any work.
+    if cfg.init not in ("none", *ENCODER_KINDS):
+        raise ValueError(f"init must be none, single_step or multi_step, got {cfg.init!r}.")
+    if cfg.init != "none" and not cfg.encoder_path:
+        raise ValueError(
+            f"init={cfg.init} needs encoder_path=RUN_DIR, the out_dir of a `python recipes/pretrain.py` run."
+        )
+    if cfg.buffer.strategy not in HER_STRATEGIES:
+        raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
+    device = resolve_device(cfg.device)
+    env_kwargs = kwargs_of(cfg.env)
+    probe = Nav2DEnv(**env_kwargs, seed=0)
+    observation_shape = tuple(probe.observation_spec["observation"].shape[-3:])
+    if cfg.init == "none":
+        encoder = CoordConvEncoder(
+            observation_shape, latent_dim=int(cfg.encoder.latent_dim),
+            hidden_channels=list(cfg.encoder.hidden_channels), kernel_sizes=list(cfg.encoder.kernel_sizes),
+            pool_after=list(cfg.encoder.pool_after),
+        )
+    else:
+        encoder = load_encoder(cfg.encoder_path, cfg.init)
+        if tuple(encoder.observation_shape) != observation_shape:
+            raise ValueError(
+                f"the {cfg.init} encoder at {cfg.encoder_path} was trained on observations of shape "
+                f"{tuple(encoder.observation_shape)} (env {encoder.env}), but this env gives "
+                f"{observation_shape}: pretrain on this env, or set env.* to match the encoder."
+            )
+        encoder.train()
+    if not cfg.finetune:
+        encoder.requires_grad_(False)
+
+    run_dir = Path(cfg.out_dir)
+    if run_dir.exists() and any(run_dir.iterdir()):
+        raise FileExistsError(f"{run_dir} already holds a run: choose another out_dir.")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
+    logger = None if cfg.logger in (None, "none", "") else get_logger(
+        cfg.logger, logger_name=str(run_dir / "logs"), experiment_name="dqn_her"
+    )
+
+    def log(row):
+        if logger is not None:
+            for key, value in row.items():
+                if key != "env_steps":
+                    logger.log_scalar(key, value, step=row["env_steps"])
+        if cfg.progress:
+            print(", ".join(f"{k} {v:.4g}" for k, v in row.items()), flush=True)
+
+    # 2. Train.
+    out = train_dqn_her(
+        encoder, env_kwargs=env_kwargs, total_steps=int(cfg.total_steps), num_envs=int(cfg.num_envs),
+        steps_per_batch=int(cfg.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
+        batch_size=int(cfg.batch_size), lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
+        eps_init=float(cfg.exploration.eps_init), eps_end=float(cfg.exploration.eps_end),
+        eps_steps=int(cfg.exploration.eps_steps), capacity=int(cfg.buffer.capacity),
+        strategy=cfg.buffer.strategy, her_ratio=float(cfg.buffer.her_ratio),
+        warmup_steps=int(cfg.warmup_steps), eval_every=int(cfg.eval.every),
+        eval_episodes=int(cfg.eval.episodes), seed=int(cfg.seed), device=device, log=log,
+    )
+    # 3. Summary.
+    summary = {k: v for k, v in out.items() if k != "history"}
+    summary.update(init=cfg.init, encoder_path=cfg.encoder_path, finetune=bool(cfg.finetune), seed=int(cfg.seed))
+    summary["config"] = OmegaConf.to_container(cfg, resolve=True)
+    atomic_write_json(run_dir / "summary.json", summary)
+    atomic_write_text(run_dir / "history.json", json.dumps(out["history"], indent=2))
+    return summary

@@ -1,0 +1,48 @@
+# Double DQN + hindsight experience replay (paper Sec. 5.3, appendix A.3).
+#   python recipes/dqn_her.py init=none|single_step|multi_step [encoder_path=RUN_DIR] total_steps=N seed=S out_dir=DIR
+defaults:
+  - _self_
+  - env: nav2d
+  - preset: default
+
+init: none                # none | single_step (psi) | multi_step (phi): the Q-network's encoder
+encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=none)
+finetune: true            # whether the encoder trains with the Q head
+encoder:                  # the architecture for init=none (a pretrained encoder brings its own)
+  latent_dim: 128
+  hidden_channels: [64, 64, 64, 96, 96]
+  kernel_sizes: [1, 1, 1, 3, 3, 3]
+  pool_after: [1, 1, 1, 2, 2, 1]
+
+total_steps: 100_000      # env steps
+num_envs: 1               # worlds stepped at once (1 reproduces the paper)
+steps_per_batch: 1        # collector steps per batch (frames per batch = num_envs x this)
+updates_per_step: 1.0     # gradient updates per env step
+batch_size: 32            # paper: 32
+lr: 1e-4                  # paper: 1e-4
+gamma: 0.99               # paper: 0.99
+tau: 0.005                # paper: 0.005 (SoftUpdate)
+exploration:              # paper: epsilon 0.9 -> 0.2 linearly over the first 10,000 steps
+  eps_init: 0.9
+  eps_end: 0.2
+  eps_steps: 10_000
+buffer:
+  capacity: 1_000_000
+  strategy: final         # final (the paper's code) | future
+  her_ratio: 0.8
+warmup_steps: 256         # transitions stored before the first update
+eval:
+  every: 5_000            # env steps between greedy evaluations
+  episodes: 50            # fixed, seeded evaluation episodes
+logger: csv               # csv | tensorboard | none
+seed: 0
+device: cpu
+out_dir: outputs/dqn_her/${env.name}_${init}_${seed}_${now:%Y-%m-%d_%H-%M-%S}
+progress: true
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,74 @@
+"""recipes/dqn_her.py: the contract's summary, encoder initialisation, and bad input."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from torchrl_simmetric.dqn import run_dqn_her
+from torchrl_simmetric.modules import CoordConvEncoder
+from torchrl_simmetric.pretrain import save_encoder
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["env.grid_size=8", "env.num_obstacles=0", "env.min_goal_dist=4", "env.max_steps=20",
+        "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]", "total_steps=120",
+        "warmup_steps=40", "eval.every=60", "eval.episodes=4", "progress=false"]
+
+
+def config(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("dqn_her", overrides=[*TINY, *overrides])
+
+
+def fake_pretrain_run(folder, grid_size):
+    """A run folder holding encoders as recipes/pretrain.py saves them (untrained weights)."""
+    env = {"name": "nav2d", "kwargs": {"grid_size": grid_size}}
+    for kind in ("single_step", "multi_step"):
+        enc = CoordConvEncoder((3, grid_size, grid_size), latent_dim=16, hidden_channels=(8, 8, 8, 8, 8))
+        save_encoder(enc, folder / f"{kind}_encoder.pt", kind=kind, env=env)
+    return folder
+
+
+def test_recipe_writes_the_contract_summary(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "dqn_her.py"), "init=none", "seed=1", f"out_dir={out}", *TINY],
+        capture_output=True, text=True, cwd=ROOT, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert str(out) in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("env_steps", "final_success_rate", "eval_success_rate", "wall_s"):
+        assert key in summary
+    assert summary["env_steps"] >= 120 and summary["seed"] == 1
+    assert (out / "logs" / "dqn_her" / "scalars" / "eval_success_rate.csv").exists()
+
+
+def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
+    run = fake_pretrain_run(tmp_path / "pre", 8)
+    summary = run_dqn_her(config("init=multi_step", f"encoder_path={run}", "finetune=false", f"out_dir={tmp_path / 'a'}"))
+    assert summary["init"] == "multi_step" and summary["finetune"] is False
+    assert summary["env_steps"] >= 120
+
+
+@pytest.mark.parametrize(
+    "overrides, error, match",
+    [
+        (["init=multi_step"], ValueError, "init=multi_step needs encoder_path=RUN_DIR"),
+        (["init=both"], ValueError, "init must be none, single_step or multi_step"),
+        (["buffer.strategy=last"], ValueError, "unknown HER strategy 'last'"),
+    ],
+)
+def test_bad_input_fails_before_training(tmp_path, overrides, error, match):
+    with pytest.raises(error, match=match):
+        run_dqn_her(config(*overrides, f"out_dir={tmp_path / 'x'}"))
+    assert not (tmp_path / "x").exists()
+
+
+def test_encoder_for_another_grid_is_refused(tmp_path):
+    run = fake_pretrain_run(tmp_path / "pre20", 20)
+    with pytest.raises(ValueError, match=r"trained on observations of shape \(3, 20, 20\).*gives \(3, 8, 8\)"):
+        run_dqn_her(config("init=single_step", f"encoder_path={run}", f"out_dir={tmp_path / 'y'}"))
+    assert not (tmp_path / "y").exists()
