@@ -35,3 +35,24 @@ def test_collect_recipe_reports_bad_input_before_work(tmp_path):
     assert proc.returncode != 0
     assert "unknown Nav2D layout 'maze'" in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
+    out = tmp_path / "rep"
+    pretrain = ["num_transitions=3000", "num_envs=32", "single_step.steps=5", "multi_step.steps=5",
+                "batch_size=16", "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]",
+                "analysis.num_states=2", "analysis.tsne_states=40"]
+    dqn = ["total_steps=80", "warmup_steps=20", "eval.every=40", "eval.episodes=4"]
+    proc = run_recipe(
+        "reproduce.py", f"out_dir={out}", "seeds=[0,1]", "n_jobs=2", "env.grid_size=8",
+        "env.num_obstacles=3", "env.min_goal_dist=4", "env.max_steps=20", "progress=false",
+        "pretrain_overrides=[" + ",".join(f'"{o}"' for o in pretrain) + "]",
+        "dqn_overrides=[" + ",".join(f'"{o}"' for o in dqn) + "]",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("figure2.png", "results.md", "results.json", "pretrain/multi_step_encoder.pt"):
+        assert (out / name).exists(), name
+    runs = sorted(p.name for p in (out / "dqn").iterdir())
+    assert runs == ["multi_step_0", "multi_step_1", "none_0", "none_1", "single_step_0", "single_step_1"]
+    results = json.loads((out / "results.json").read_text())
+    assert set(results) == {"multi_step", "single_step", "none"} and results["none"]["seeds"] == 2

@@ -1,6 +1,7 @@
 # @package _global_
 # The paper's settings (appendix A), for a GPU: 1,000,000 transitions (epsilon 0.5 on Nav2D),
-# 500,000 steps for each encoder, the paper's unnormalised base distance.
+# 500,000 steps for each encoder with the paper's unnormalised base distance, and DQN+HER with
+# one env, batch 32, one update per step.
 num_transitions: 1_000_000
 epsilon: 0.5
 single_step:
@@ -10,3 +11,9 @@ multi_step:
   base_scale: none
 checkpoint_every: 10_000
 log_every: 500
+total_steps: 500_000      # DQN env steps per run
+num_envs: 1
+steps_per_batch: 1
+eval:
+  every: 10_000
+  episodes: 100

@@ -1,0 +1,25 @@
+# The paper's Fig. 2 comparison end to end: collect, pretrain psi and phi, DQN+HER for each
+# init x seed (a Hydra multirun with the joblib launcher), then figure2.png and the tables.
+#   python recipes/reproduce.py preset=cpu|paper [out_dir=DIR]
+defaults:
+  - _self_
+  - env: nav2d
+  - preset: default
+
+inits: [multi_step, single_step, none]
+seeds: [0, 1, 2, 3, 4]        # paper: 5 seeds
+n_jobs: 2                     # parallel DQN runs (joblib launcher; hydra/launcher=submitit_slurm on a cluster)
+launcher: joblib
+pretrain_overrides: []        # extra overrides for recipes/pretrain.py
+dqn_overrides: []             # extra overrides for recipes/dqn_her.py
+seed: 0                       # of the pretraining run
+device: cpu
+out_dir: outputs/reproduce/${env.name}_${now:%Y-%m-%d_%H-%M-%S}
+progress: true
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

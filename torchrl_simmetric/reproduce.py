@@ -1,0 +1,66 @@
+"""``recipes/reproduce.py``: the paper's Fig. 2 comparison as one command.
+
+Each stage is the project's own recipe run as a subprocess with the same preset and env
+overrides, so that the comparison is exactly what a user would get by hand: pretraining
+(``recipes/pretrain.py``, which collects its dataset), then the DQN+HER runs for every init and
+seed as one Hydra multirun (``recipes/dqn_her.py --multirun``, joblib launcher), then the
+figure and the tables from the runs' histories.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_simmetric.analysis.curves import aggregate, load_histories, plot_figure2, results_table, summarise
+from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
+
+__all__ = ["run_reproduce"]
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+def _env_overrides(cfg: DictConfig) -> list[str]:
+    return [f"env.{k}={v}" for k, v in OmegaConf.to_container(cfg.env, resolve=True).items() if k != "name"]
+
+
+def _run(cmd: list[str]) -> None:
+    print("+ " + " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def run_reproduce(cfg: DictConfig, preset: str) -> dict:
+    root = Path(cfg.out_dir).resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(root / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    common = [f"preset={preset}", f"device={cfg.device}", *_env_overrides(cfg)]
+    pretrain_dir = root / "pretrain"
+
+    # 1-2. Data and the two encoders (resumable: a finished stage is skipped).
+    if not (pretrain_dir / "summary.json").exists():
+        _run([sys.executable, str(RECIPES / "pretrain.py"), *common, f"seed={cfg.seed}",
+              f"out_dir={pretrain_dir}", "resume=true", f"progress={cfg.progress}",
+              *list(cfg.pretrain_overrides)])
+
+    # 3. DQN+HER for every init x seed, one Hydra multirun.
+    sweep = root / "dqn"
+    inits = ",".join(cfg.inits)
+    seeds = ",".join(str(s) for s in cfg.seeds)
+    _run([sys.executable, str(RECIPES / "dqn_her.py"), "--multirun", f"hydra/launcher={cfg.launcher}",
+          f"hydra.launcher.n_jobs={cfg.n_jobs}", f"hydra.sweep.dir={root / '.hydra_sweep'}", *common,
+          f"init={inits}", f"seed={seeds}", f"encoder_path={pretrain_dir}",
+          f"out_dir={sweep}/${{init}}_${{seed}}", "progress=false", *list(cfg.dqn_overrides)])
+
+    # 4. Figure 2 and the tables.
+    runs = load_histories(sweep)
+    curves = aggregate(runs, "success_rate")
+    plot_figure2(curves, root / "figure2.png", title=f"Nav2D ({preset} preset)")
+    table = summarise(curves)
+    markdown = results_table(table)
+    atomic_write_text(root / "results.md", markdown + "\n")
+    atomic_write_json(root / "results.json", {k: {c: v for c, v in row.items()} for k, row in table.items()})
+    print(markdown)
+    print(f"wrote figure2.png, results.md and results.json to {root}")
+    return table
