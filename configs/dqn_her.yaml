@@ -15,8 +15,9 @@ encoder:                  # the architecture for init=none (a pretrained encoder
   pool_after: [1, 1, 1, 2, 2, 1]
 
 total_steps: 100_000      # env steps
-num_envs: 1               # worlds stepped at once (1 reproduces the paper)
-steps_per_batch: 1        # collector steps per batch (frames per batch = num_envs x this)
+collector:
+  num_envs: 1             # worlds stepped at once (1 reproduces the paper)
+  steps_per_batch: 1      # collector steps per batch (frames per batch = num_envs x this)
 updates_per_step: 1.0     # gradient updates per env step
 batch_size: 32            # paper: 32
 lr: 1e-4                  # paper: 1e-4

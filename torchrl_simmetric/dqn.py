@@ -85,8 +85,14 @@ def train_dqn_her(
     seed: int = 0,
     device: str | torch.device = "cpu",
     log=None,
+    timings: dict | None = None,
 ) -> dict:
-    """Train double DQN with HER on Nav2D; returns the training history and final figures."""
+    """Train double DQN with HER on Nav2D; returns the training history and final figures.
+
+    With a ``timings`` dict, the seconds spent in the Q-network's forward passes
+    (``"network_forward"``), in backward passes (``"backward"``) and in all
+    (``"total"``) are accumulated into it (for ``benchmarks/bench_dqn.py``).
+    """
     device = torch.device(device)
     torch.manual_seed(seed)
     env = Nav2DEnv(**env_kwargs, batch_size=(num_envs,), seed=seed, device=device)
@@ -109,10 +115,22 @@ def train_dqn_her(
     updater = SoftUpdate(loss, tau=tau)
     optim = torch.optim.Adam(loss.parameters(), lr=lr)
 
+    if timings is not None:
+        timings.update(network_forward=0.0, backward=0.0, total=0.0)
+        qnet = actor.module[0].module  # the QNetwork inside QValueActor's TensorDictModule
+        clock = {}
+        qnet.register_forward_pre_hook(lambda *_: clock.__setitem__("t", time.perf_counter()))
+        qnet.register_forward_hook(
+            lambda *_: timings.__setitem__("network_forward", timings["network_forward"] + time.perf_counter() - clock["t"])
+        )
+
     def update(batch):
         out = loss(batch)
         optim.zero_grad(set_to_none=True)
+        tick = time.perf_counter()
         out["loss"].backward()
+        if timings is not None:
+            timings["backward"] += time.perf_counter() - tick
         optim.step()
         updater.step()
         return out["loss"].detach()
@@ -156,6 +174,8 @@ def train_dqn_her(
             if log is not None:
                 log(row)
     collector.shutdown()
+    if timings is not None:
+        timings["total"] = time.perf_counter() - started
     return {
         "env_steps": steps,
         "final_success_rate": sum(recent) / max(len(recent), 1),
@@ -231,8 +251,8 @@ def run_dqn_her(cfg) -> dict:
 
     # 2. Train.
     out = train_dqn_her(
-        encoder, env_kwargs=env_kwargs, total_steps=int(cfg.total_steps), num_envs=int(cfg.num_envs),
-        steps_per_batch=int(cfg.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
+        encoder, env_kwargs=env_kwargs, total_steps=int(cfg.total_steps), num_envs=int(cfg.collector.num_envs),
+        steps_per_batch=int(cfg.collector.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
         batch_size=int(cfg.batch_size), lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
         eps_init=float(cfg.exploration.eps_init), eps_end=float(cfg.exploration.eps_end),
         eps_steps=int(cfg.exploration.eps_steps), capacity=int(cfg.buffer.capacity),

@@ -10,8 +10,9 @@ env:
 num_transitions: 1_000_000
 epsilon: 0.5
 total_steps: 15_000       # DQN env steps per run
-num_envs: 4
-steps_per_batch: 4
+collector:                # DQN's collector (recipes/dqn_her.py)
+  num_envs: 4
+  steps_per_batch: 4
 eval:
   every: 1_000
   episodes: 50

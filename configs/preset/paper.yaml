@@ -12,8 +12,9 @@ multi_step:
 checkpoint_every: 10_000
 log_every: 500
 total_steps: 500_000      # DQN env steps per run
-num_envs: 1
-steps_per_batch: 1
+collector:                # DQN's collector (recipes/dqn_her.py)
+  num_envs: 1
+  steps_per_batch: 1
 eval:
   every: 10_000
   episodes: 100
