@@ -8,6 +8,7 @@ figure and the tables from the runs' histories.
 """
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -26,9 +27,14 @@ def _env_overrides(cfg: DictConfig) -> list[str]:
     return [f"env.{k}={v}" for k, v in OmegaConf.to_container(cfg.env, resolve=True).items() if k != "name"]
 
 
-def _run(cmd: list[str]) -> None:
+def _run(cmd: list[str], threads: int | None = None) -> None:
     print("+ " + " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True)
+    env = dict(os.environ)
+    if threads is not None:
+        # Parallel jobs that each spin the default number of OpenMP threads oversubscribe the
+        # cores and slow every small tensor op down many times; give each job its share.
+        env["OMP_NUM_THREADS"] = str(threads)
+    subprocess.run(cmd, check=True, env=env)
 
 
 def run_reproduce(cfg: DictConfig, preset: str) -> dict:
@@ -51,7 +57,8 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
     _run([sys.executable, str(RECIPES / "dqn_her.py"), "--multirun", f"hydra/launcher={cfg.launcher}",
           f"hydra.launcher.n_jobs={cfg.n_jobs}", f"hydra.sweep.dir={root / '.hydra_sweep'}", *common,
           f"init={inits}", f"seed={seeds}", f"encoder_path={pretrain_dir}",
-          f"out_dir={sweep}/${{init}}_${{seed}}", "progress=false", *list(cfg.dqn_overrides)])
+          f"out_dir={sweep}/${{init}}_${{seed}}", "progress=false", *list(cfg.dqn_overrides)],
+         threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)))
 
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)
