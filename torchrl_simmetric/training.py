@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import time
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -57,7 +57,6 @@ class Stage:
     sample: Callable[[], TensorDictBase]
     total_steps: int
     updater: object | None = None
-    extra_state: dict = field(default_factory=dict)
 
 
 def _checkpoint(stage: Stage, step: int, metrics: dict) -> dict:

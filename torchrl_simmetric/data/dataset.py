@@ -215,8 +215,8 @@ def collect_dataset(
             collector.shutdown()
         episodes = torch.cat(episode_parts)
         episodes.memmap_(tmp_dir / "episodes")
-        # LazyMemmapStorage flushes through the page cache; make sure the rename publishes
-        # complete files.
+        # The memmap files already hold every record (written through the page cache); only
+        # their key list is read here, and the storage is released before the rename.
         transitions_td = transitions.storage._storage
         meta = {
             "format": FORMAT,

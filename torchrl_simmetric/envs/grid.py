@@ -65,6 +65,15 @@ def distance_planes(obstacles: torch.Tensor, source: torch.Tensor) -> tuple[torc
     return reached, planes
 
 
+def bitboard_contains(bits: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """Whether each of ``cells`` (int64 ``[N, K, 2]`` or ``[N, 2]``) is set in the bitboards
+    ``bits`` (int64 ``[N, H]``, bit ``c`` of row ``r`` is cell ``(r, c)``): bool ``[N, K]`` / ``[N]``."""
+    flat = cells.dim() == 2
+    cells = cells.unsqueeze(1) if flat else cells
+    found = ((bits.gather(1, cells[..., 0]) >> cells[..., 1]) & 1).bool()
+    return found.squeeze(1) if flat else found
+
+
 def distance_at(
     reached: torch.Tensor, planes: torch.Tensor, cells: torch.Tensor, *, width: int
 ) -> torch.Tensor:
@@ -81,7 +90,7 @@ def distance_at(
         num_planes, device=planes.device
     ).unsqueeze(-1)
     dist = (bits * weights).sum(1)
-    connected = ((reached.gather(1, row) >> col) & 1).bool()
+    connected = bitboard_contains(reached, cells)
     return torch.where(connected, dist, torch.full_like(dist, unreachable_distance(height, width)))
 
 
@@ -103,7 +112,7 @@ def bfs_distance(obstacles: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
 def is_reachable(obstacles: torch.Tensor, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """bool ``[N]``: whether ``target`` can be reached from ``source`` in each grid."""
     reached, _ = distance_planes(obstacles, source)
-    return ((reached.gather(1, target[:, :1]).squeeze(1) >> target[:, 1]) & 1).bool()
+    return bitboard_contains(reached, target)
 
 
 def move(obstacles: torch.Tensor, cell: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

@@ -12,6 +12,7 @@ from torchrl_simmetric.envs.grid import (
     ACTION_DELTAS,
     MAX_GRID_SIZE,
     NUM_ACTIONS,
+    bitboard_contains,
     distance_at,
     distance_planes,
     neighbour_cells,
@@ -216,8 +217,7 @@ class Nav2DEnv(EnvBase):
             reached, planes = distance_planes(draw.obstacles, draw.goal)
             ok = draw.valid
             if self.layout.requires_path:
-                start_bit = (reached.gather(1, draw.start[:, :1]).squeeze(1) >> draw.start[:, 1]) & 1
-                ok = ok & start_bit.bool()
+                ok = ok & bitboard_contains(reached, draw.start)
             drawn = (draw.obstacles, draw.start, draw.goal, reached, planes)
             if out is None:
                 out = tuple(t.new_zeros((num, *t.shape[1:])) for t in drawn)
