@@ -36,6 +36,7 @@ eval:
   every: 5_000            # env steps between greedy evaluations
   episodes: 50            # fixed, seeded evaluation episodes
 logger: csv               # csv | tensorboard | none
+resume: false             # true: continue the run in out_dir from its checkpoint.pt
 seed: 0
 device: cpu
 out_dir: outputs/dqn_her/${env.name}_${init}_${seed}_${now:%Y-%m-%d_%H-%M-%S}

@@ -72,3 +72,29 @@ def test_encoder_for_another_grid_is_refused(tmp_path):
     with pytest.raises(ValueError, match=r"trained on observations of shape \(3, 20, 20\).*gives \(3, 8, 8\)"):
         run_dqn_her(config("init=single_step", f"encoder_path={run}", f"out_dir={tmp_path / 'y'}"))
     assert not (tmp_path / "y").exists()
+
+
+def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
+    import torch
+
+    out = tmp_path / "run"
+    first = run_dqn_her(config("total_steps=60", f"out_dir={out}"))
+    saved = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert saved["steps"] == first["env_steps"] >= 60
+    with pytest.raises(FileExistsError, match="pass resume=true"):
+        run_dqn_her(config("total_steps=120", f"out_dir={out}"))
+
+    second = run_dqn_her(config("total_steps=120", "resume=true", f"out_dir={out}"))
+    history = json.loads((out / "history.json").read_text())
+    # The first run's evaluations are kept and the run goes on from the checkpointed step.
+    assert history[: len(saved["history"])] == saved["history"]
+    assert second["env_steps"] >= 120 and history[-1]["env_steps"] == second["env_steps"]
+    # Epsilon continues its linear schedule (0.9 -> 0.2 over 10,000 steps), not restarting.
+    eps = history[-1]["epsilon"]
+    assert eps == pytest.approx(0.9 - 0.7 * second["env_steps"] / 10_000, abs=1e-4)
+    # The buffer's episodes came back and grew; the networks continued from the saved ones.
+    final = torch.load(out / "checkpoint.pt", weights_only=False)
+    n = len(saved["buffer"]["records"])
+    assert len(final["buffer"]["records"]) > n
+    assert (final["buffer"]["records"][:n] == saved["buffer"]["records"]).all()
+    assert second["wall_s"] > history[len(saved["history"]) - 1]["wall_s"]

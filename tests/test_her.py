@@ -107,3 +107,28 @@ def test_her_ratio_zero_keeps_the_original_goals():
 def test_unknown_strategy_is_refused():
     with pytest.raises(ValueError, match="unknown HER strategy 'last'.*'final'"):
         GoalReplayBuffer(LazyTensorStorage(10), grid_size=8, strategy="last")
+
+
+@pytest.mark.parametrize("capacity", [10_000, 64])  # 64: the ring has wrapped
+def test_state_dict_round_trip_restores_episodes_and_cursor(capacity):
+    batches = collect()
+    rb = GoalReplayBuffer(LazyTensorStorage(capacity), grid_size=8, strategy="final", her_ratio=1.0)
+    for batch in batches:
+        rb.extend_episodes(batch)
+    assert (len(rb) == capacity) == (capacity == 64)
+    state = rb.state_dict()
+    copy = GoalReplayBuffer(LazyTensorStorage(capacity), grid_size=8, strategy="final", her_ratio=1.0)
+    copy.load_state_dict(state)
+    assert len(copy) == len(rb)
+    assert (copy.storage[: len(rb)] == rb.storage[: len(rb)]).all()
+    assert copy._writer._cursor == rb._writer._cursor
+    # Both buffers write the next records to the same slots and relabel the same way.
+    block = rb.storage[:20].clone()
+    rb.extend(block)
+    copy.extend(block)
+    assert (copy.storage[: len(rb)] == rb.storage[: len(rb)]).all()
+    torch.manual_seed(3)
+    a = rb.sample(16)
+    torch.manual_seed(3)
+    b = copy.sample(16)
+    assert (a == b).all()

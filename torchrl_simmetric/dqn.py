@@ -1,12 +1,14 @@
 """Double DQN + hindsight experience replay from TorchRL parts (paper Sec. 5.3, appendix A.3).
 
-The training loop, the greedy evaluation and ``run_dqn_her`` behind ``recipes/dqn_her.py``.
-Still to come (issue 4): checkpoints / resume and the Fig. 2 sweep.
+The training loop (with atomic checkpoints and resume), the greedy evaluation, and
+``run_dqn_her`` behind ``recipes/dqn_her.py``.
 """
 from __future__ import annotations
 
+import os
 import time
 from collections import deque
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictSequential
@@ -19,6 +21,7 @@ from torchrl.objectives import DQNLoss, SoftUpdate
 from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.modules import mlp
+from torchrl_simmetric.utils import atomic_save
 
 __all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "run_dqn_her", "train_dqn_her"]
 
@@ -86,8 +89,17 @@ def train_dqn_her(
     device: str | torch.device = "cpu",
     log=None,
     timings: dict | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
+    resume: bool = False,
 ) -> dict:
     """Train double DQN with HER on Nav2D; returns the training history and final figures.
+
+    With ``checkpoint_path``, the whole learning state (Q-network and its target, optimiser,
+    epsilon, the replay buffer's episodes, counters, history, RNG) is saved atomically at every
+    evaluation and at the end. ``resume=True`` loads it and continues to ``total_steps``: the
+    networks, buffer and schedule pick up where they were; the envs start fresh episodes (the
+    episodes running at the checkpoint are dropped, and the env stream is reseeded from the
+    step count), so a resumed run is a faithful continuation, not a bit-identical replay.
 
     With a ``timings`` dict, the seconds spent in the Q-network's forward passes
     (``"network_forward"``), in backward passes (``"backward"``) and in all
@@ -95,15 +107,18 @@ def train_dqn_her(
     """
     device = torch.device(device)
     torch.manual_seed(seed)
-    env = Nav2DEnv(**env_kwargs, batch_size=(num_envs,), seed=seed, device=device)
+    checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
+    state = None
+    if resume and checkpoint_path is not None and checkpoint_path.exists():
+        state = torch.load(checkpoint_path, map_location=device, weights_only=False)
+    start = 0 if state is None else int(state["steps"])
+    # A resumed run draws new episodes: reseed the env stream from the step count.
+    env_seed = seed if start == 0 else seed + 1_000_000 + start
+    env = Nav2DEnv(**env_kwargs, batch_size=(num_envs,), seed=env_seed, device=device)
     eval_env = Nav2DEnv(**env_kwargs, batch_size=(eval_episodes,), seed=seed + 10_000, device=device)
     actor = make_q_actor(env, encoder).to(device)
     exploration = EGreedyModule(env.action_spec, eps_init=eps_init, eps_end=eps_end, annealing_num_steps=eps_steps)
     policy = TensorDictSequential(actor, exploration)
-    collector = Collector(
-        env, policy, frames_per_batch=num_envs * steps_per_batch, total_frames=total_steps,
-        device=device, auto_register_policy_transforms=False,
-    )
     rb = GoalReplayBuffer(
         LazyTensorStorage(capacity), grid_size=env.grid_size, strategy=strategy,
         her_ratio=her_ratio, batch_size=batch_size, device=device,
@@ -114,6 +129,40 @@ def train_dqn_her(
     loss.make_value_estimator(gamma=gamma)
     updater = SoftUpdate(loss, tau=tau)
     optim = torch.optim.Adam(loss.parameters(), lr=lr)
+
+    recent = deque(maxlen=100)  # success of the last 100 training episodes
+    returns = deque(maxlen=100)
+    history = []
+    steps, updates_due, last_eval, elapsed = 0, 0.0, 0, 0.0
+    last_loss = float("nan")
+    if state is not None:
+        actor.load_state_dict(state["actor"])
+        loss.load_state_dict(state["loss"])
+        exploration.load_state_dict(state["exploration"])
+        optim.load_state_dict(state["optimizer"])
+        rb.load_state_dict(state["buffer"])
+        recent.extend(state["recent"])
+        returns.extend(state["returns"])
+        history = list(state["history"])
+        steps, updates_due, last_eval = state["steps"], state["updates_due"], state["last_eval"]
+        elapsed, last_loss = state["wall_s"], state["last_loss"]
+        torch.set_rng_state(state["torch_rng"])
+
+    def save_checkpoint():
+        if checkpoint_path is None:
+            return
+        atomic_save({
+            "steps": steps, "updates_due": updates_due, "last_eval": last_eval, "last_loss": last_loss,
+            "wall_s": elapsed + time.perf_counter() - started, "recent": list(recent),
+            "returns": list(returns), "history": history, "actor": actor.state_dict(),
+            "loss": loss.state_dict(), "exploration": exploration.state_dict(),
+            "optimizer": optim.state_dict(), "buffer": rb.state_dict(), "torch_rng": torch.get_rng_state(),
+        }, checkpoint_path)
+
+    collector = Collector(
+        env, policy, frames_per_batch=num_envs * steps_per_batch, total_frames=max(total_steps - steps, 1),
+        device=device, auto_register_policy_transforms=False,
+    )
 
     if timings is not None:
         timings.update(network_forward=0.0, backward=0.0, total=0.0)
@@ -135,14 +184,9 @@ def train_dqn_her(
         updater.step()
         return out["loss"].detach()
 
-    recent = deque(maxlen=100)  # success of the last 100 training episodes
-    returns = deque(maxlen=100)
     running_return = torch.zeros(num_envs)
-    history = []
-    steps, updates_due, last_eval = 0, 0.0, 0
     started = time.perf_counter()
-    last_loss = float("nan")
-    for batch in collector:
+    for batch in collector if steps < total_steps else ():
         frames = batch.numel()
         steps += frames
         exploration.step(frames)
@@ -168,9 +212,10 @@ def train_dqn_her(
                 "eval_success_rate": greedy_success_rate(actor, eval_env, seed + 10_000),
                 "loss": last_loss,
                 "epsilon": float(exploration.eps),
-                "wall_s": time.perf_counter() - started,
+                "wall_s": elapsed + time.perf_counter() - started,
             }
             history.append(row)
+            save_checkpoint()
             if log is not None:
                 log(row)
     collector.shutdown()
@@ -181,7 +226,7 @@ def train_dqn_her(
         "final_success_rate": sum(recent) / max(len(recent), 1),
         "eval_success_rate": history[-1]["eval_success_rate"] if history else float("nan"),
         "best_eval_success_rate": max((h["eval_success_rate"] for h in history), default=float("nan")),
-        "wall_s": time.perf_counter() - started,
+        "wall_s": elapsed + time.perf_counter() - started,
         "history": history,
     }
 
@@ -233,8 +278,10 @@ def run_dqn_her(cfg) -> dict:
         encoder.requires_grad_(False)
 
     run_dir = Path(cfg.out_dir)
-    if run_dir.exists() and any(run_dir.iterdir()):
-        raise FileExistsError(f"{run_dir} already holds a run: choose another out_dir.")
+    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
+        raise FileExistsError(
+            f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
     logger = None if cfg.logger in (None, "none", "") else get_logger(
@@ -259,6 +306,7 @@ def run_dqn_her(cfg) -> dict:
         strategy=cfg.buffer.strategy, her_ratio=float(cfg.buffer.her_ratio),
         warmup_steps=int(cfg.warmup_steps), eval_every=int(cfg.eval.every),
         eval_episodes=int(cfg.eval.episodes), seed=int(cfg.seed), device=device, log=log,
+        checkpoint_path=run_dir / "checkpoint.pt", resume=bool(cfg.resume),
     )
     # 3. Summary.
     summary = {k: v for k, v in out.items() if k != "history"}

@@ -130,6 +130,27 @@ class GoalReplayBuffer(HERReplayBuffer):
         record.set("obstacles", flat.get("observation")[..., 0, :, :] > 0)
         return record.reshape(batch.shape)
 
+    def state_dict(self) -> dict:
+        """The stored episodes (only the filled part of the storage), the writer's cursor and
+        TorchRL's own buffer state. Episodes still running are not included: a resumed run
+        restarts its envs, so they could never be completed."""
+        n = len(self)
+        if n == self._storage.max_size:  # wrapped ring: TorchRL's full state keeps the cursor
+            return {"full": super().state_dict()}
+        return {"records": self._storage[:n].clone() if n else None, "writer": self._writer.state_dict()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Restore :meth:`state_dict` into an empty buffer with the same capacity."""
+        if len(self):
+            raise RuntimeError("load_state_dict needs an empty GoalReplayBuffer.")
+        self._pending.clear()
+        if "full" in state_dict:
+            super().load_state_dict(state_dict["full"])
+            return
+        if state_dict["records"] is not None:
+            self.extend(state_dict["records"])
+        self._writer.load_state_dict(state_dict["writer"])
+
     def _sample(self, batch_size: int):
         data, info = super()._sample(batch_size)
         # TorchRL recomputed the reward of the relabelled rows; the episode end follows the
