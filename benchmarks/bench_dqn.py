@@ -1,9 +1,11 @@
-"""DQN + HER throughput: env steps/s with one gradient update per env step, and the share of
-the time spent outside the Q-network's forward and backward passes.
+"""DQN + HER throughput: env steps/s with one gradient update per env step, the share of the
+time spent outside the Q-network's forward and backward passes (target < 30 %), and where the
+rest goes. float32 and bf16 autocast (encoder only) are measured side by side in one run.
 
-    python benchmarks/bench_dqn.py [--steps 2000] [--grid 20] [--obstacles 15] [--num-envs 1]
+    python benchmarks/bench_dqn.py [--steps 1000] [--grid 10] [--obstacles 5] [--num-envs 1 4]
 
-The network is the paper's CoordConv encoder (latent 128) plus the 256-unit Q head.
+The network is the paper's CoordConv encoder (latent 128) plus the 256-unit Q head; the
+buffer is the HER buffer of the recipe (relabelling and rendering at sample time).
 """
 from __future__ import annotations
 
@@ -14,27 +16,55 @@ import torch
 from torchrl_simmetric.dqn import train_dqn_her
 from torchrl_simmetric.modules import CoordConvEncoder
 
+PARTS = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update")
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--grid", type=int, default=20)
-    parser.add_argument("--obstacles", type=int, default=15)
-    parser.add_argument("--num-envs", type=int, default=1)
-    args = parser.parse_args()
-    env_kwargs = dict(grid_size=args.grid, num_obstacles=args.obstacles, min_goal_dist=min(10, args.grid - 2))
+
+def measure(args, num_envs: int, autocast: str | None) -> dict:
+    env_kwargs = dict(
+        grid_size=args.grid, num_obstacles=args.obstacles, min_goal_dist=min(10, args.grid // 2),
+        max_steps=3 * args.grid,
+    )
+    torch.manual_seed(0)
     encoder = CoordConvEncoder((3, args.grid, args.grid))
     timings: dict = {}
     warmup = 256
     out = train_dqn_her(
-        encoder, env_kwargs=env_kwargs, total_steps=args.steps + warmup, num_envs=args.num_envs,
-        warmup_steps=warmup, eval_every=10**9, eval_episodes=1, timings=timings,
+        encoder, env_kwargs=env_kwargs, total_steps=args.steps + warmup, num_envs=num_envs,
+        steps_per_batch=args.steps_per_batch, warmup_steps=warmup, eval_every=10**9, eval_episodes=1,
+        autocast=autocast, timings=timings,
     )
-    network = timings["network_forward"] + timings["backward"]
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, grid {args.grid}, {args.num_envs} env(s)")
-    print(f"env steps/s (1 update per step) : {out['env_steps'] / timings['total']:,.1f}")
-    print(f"network forward + backward      : {network:.1f} s of {timings['total']:.1f} s")
-    print(f"time outside the network        : {100 * (1 - network / timings['total']):.1f} %  (target < 30 %)")
+    timings["env_steps"] = out["env_steps"]
+    return timings
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=1000, help="env steps after the 256 warm-up steps")
+    parser.add_argument("--grid", type=int, default=10)
+    parser.add_argument("--obstacles", type=int, default=5)
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4])
+    parser.add_argument("--steps-per-batch", type=int, default=4, help="collector steps per batch when num_envs > 1")
+    args = parser.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, grid {args.grid}, "
+          f"{args.obstacles} obstacles, {args.steps} steps after warm-up, 1 update per env step")
+    header = f"{'envs':>4} {'autocast':>8} {'steps/s':>8} {'outside net':>11}  " + " ".join(f"{p:>13}" for p in PARTS)
+    print(header)
+    for num_envs in args.num_envs:
+        for autocast in (None, "bf16"):
+            saved = args.steps_per_batch
+            if num_envs == 1:
+                args.steps_per_batch = 1
+            t = measure(args, num_envs, autocast)
+            args.steps_per_batch = saved
+            network = t["network_forward"] + t["backward"]
+            per_step = {p: 1000 * t.get(p, 0.0) / t["env_steps"] for p in PARTS}
+            print(
+                f"{num_envs:>4} {autocast or 'fp32':>8} {t['env_steps'] / t['total']:>8.1f} "
+                f"{100 * (1 - network / t['total']):>10.1f}%  "
+                + " ".join(f"{per_step[p]:>10.2f} ms" for p in PARTS),
+                flush=True,
+            )
+    print("(per part: ms per env step; 'outside net' = 1 - (Q-network forward + backward) / total)")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ collector:
   steps_per_batch: 1      # collector steps per batch (frames per batch = num_envs x this)
 updates_per_step: 1.0     # gradient updates per env step
 batch_size: 32            # paper: 32
+autocast: bf16            # none | bf16: the encoder under bf16 autocast (the Q head stays fp32)
 lr: 1e-4                  # paper: 1e-4
 gamma: 0.99               # paper: 0.99
 tau: 0.005                # paper: 0.005 (SoftUpdate)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -21,6 +22,7 @@ from torchrl.objectives import DQNLoss, SoftUpdate
 from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.modules import mlp
+from torchrl_simmetric.training import autocast_context
 from torchrl_simmetric.utils import atomic_save
 
 __all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "run_dqn_her", "train_dqn_her"]
@@ -28,21 +30,30 @@ __all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "run_dqn_her", "tr
 
 class QNetwork(nn.Module):
     """``observation -> Q values [B, num_actions]``: an encoder and a head with one hidden
-    layer of 256 ReLU units (the released code's DQN head)."""
+    layer of 256 ReLU units (the released code's DQN head).
 
-    def __init__(self, encoder: nn.Module, num_actions: int, hidden: int = 256):
+    ``autocast="bf16"`` runs the encoder (nearly all of the compute) under bf16 autocast; the
+    head stays in float32 so that close action values are still told apart.
+    """
+
+    def __init__(self, encoder: nn.Module, num_actions: int, hidden: int = 256, autocast: str | None = None):
         super().__init__()
+        autocast_context(torch.device("cpu"), autocast)  # validates the name
         self.encoder = encoder
         self.head = mlp(encoder.latent_dim, num_actions, hidden)
+        self.autocast = autocast
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.head(self.encoder(observation)).float()
+        with autocast_context(observation.device, self.autocast):
+            latent = self.encoder(observation)
+        return self.head(latent.float())
 
 
-def make_q_actor(env: Nav2DEnv, encoder: nn.Module, hidden: int = 256) -> QValueActor:
+def make_q_actor(env: Nav2DEnv, encoder: nn.Module, hidden: int = 256, autocast: str | None = None) -> QValueActor:
     """A TorchRL :class:`~torchrl.modules.QValueActor` (greedy action, action values)."""
     return QValueActor(
-        QNetwork(encoder, env.NUM_ACTIONS, hidden), in_keys=["observation"], spec=env.action_spec_unbatched
+        QNetwork(encoder, env.NUM_ACTIONS, hidden, autocast=autocast), in_keys=["observation"],
+        spec=env.action_spec_unbatched,
     )
 
 
@@ -62,6 +73,29 @@ def greedy_success_rate(actor: QValueActor, env: Nav2DEnv, seed: int) -> float:
         if bool(finished.all()):
             break
     return float(success.float().mean())
+
+
+class _Stopwatch:
+    """Accumulates seconds per name into ``timings``; does nothing when it is None."""
+
+    def __init__(self, timings: dict | None):
+        self.timings, self._t0 = timings, {}
+
+    def start(self, name: str) -> None:
+        if self.timings is not None:
+            self._t0[name] = time.perf_counter()
+
+    def stop(self, name: str) -> None:
+        if self.timings is not None:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - self._t0.pop(name)
+
+    @contextmanager
+    def __call__(self, name: str):
+        self.start(name)
+        try:
+            yield
+        finally:
+            self.stop(name)
 
 
 def train_dqn_her(
@@ -88,6 +122,7 @@ def train_dqn_her(
     seed: int = 0,
     device: str | torch.device = "cpu",
     log=None,
+    autocast: str | None = None,
     timings: dict | None = None,
     checkpoint_path: str | os.PathLike | None = None,
     resume: bool = False,
@@ -101,9 +136,12 @@ def train_dqn_her(
     episodes running at the checkpoint are dropped, and the env stream is reseeded from the
     step count), so a resumed run is a faithful continuation, not a bit-identical replay.
 
-    With a ``timings`` dict, the seconds spent in the Q-network's forward passes
-    (``"network_forward"``), in backward passes (``"backward"``) and in all
-    (``"total"``) are accumulated into it (for ``benchmarks/bench_dqn.py``).
+    With a ``timings`` dict, seconds are accumulated into it per part of the loop (for
+    ``benchmarks/bench_dqn.py``): ``collect`` (env steps + acting), ``buffer_write``,
+    ``sample`` (relabelling + rendering), ``loss`` (DQNLoss forward), ``backward``,
+    ``optimizer``, ``target_update``, ``evaluation``, ``total``, and
+    ``network_forward``: the Q-network's forward passes wherever they run (inside
+    ``collect``, ``loss`` and ``evaluation``).
     """
     device = torch.device(device)
     torch.manual_seed(seed)
@@ -116,7 +154,7 @@ def train_dqn_her(
     env_seed = seed if start == 0 else seed + 1_000_000 + start
     env = Nav2DEnv(**env_kwargs, batch_size=(num_envs,), seed=env_seed, device=device)
     eval_env = Nav2DEnv(**env_kwargs, batch_size=(eval_episodes,), seed=seed + 10_000, device=device)
-    actor = make_q_actor(env, encoder).to(device)
+    actor = make_q_actor(env, encoder, autocast=autocast).to(device)
     exploration = EGreedyModule(env.action_spec, eps_init=eps_init, eps_end=eps_end, annealing_num_steps=eps_steps)
     policy = TensorDictSequential(actor, exploration)
     rb = GoalReplayBuffer(
@@ -128,7 +166,8 @@ def train_dqn_her(
     )
     loss.make_value_estimator(gamma=gamma)
     updater = SoftUpdate(loss, tau=tau)
-    optim = torch.optim.Adam(loss.parameters(), lr=lr)
+    # The fused kernel: one pass over all parameters instead of a Python loop per tensor.
+    optim = torch.optim.Adam(loss.parameters(), lr=lr, fused=True)
 
     recent = deque(maxlen=100)  # success of the last 100 training episodes
     returns = deque(maxlen=100)
@@ -164,33 +203,39 @@ def train_dqn_her(
         device=device, auto_register_policy_transforms=False,
     )
 
+    clock = _Stopwatch(timings)
     if timings is not None:
-        timings.update(network_forward=0.0, backward=0.0, total=0.0)
         qnet = actor.module[0].module  # the QNetwork inside QValueActor's TensorDictModule
-        clock = {}
-        qnet.register_forward_pre_hook(lambda *_: clock.__setitem__("t", time.perf_counter()))
-        qnet.register_forward_hook(
-            lambda *_: timings.__setitem__("network_forward", timings["network_forward"] + time.perf_counter() - clock["t"])
-        )
+        qnet.register_forward_pre_hook(lambda *_: clock.start("network_forward"))
+        qnet.register_forward_hook(lambda *_: clock.stop("network_forward"))
 
-    def update(batch):
-        out = loss(batch)
+    def update():
+        with clock("sample"):
+            batch = rb.sample()
+        with clock("loss"):
+            out = loss(batch)
         optim.zero_grad(set_to_none=True)
-        tick = time.perf_counter()
-        out["loss"].backward()
-        if timings is not None:
-            timings["backward"] += time.perf_counter() - tick
-        optim.step()
-        updater.step()
+        with clock("backward"):
+            out["loss"].backward()
+        with clock("optimizer"):
+            optim.step()
+        with clock("target_update"):
+            updater.step()
         return out["loss"].detach()
 
     running_return = torch.zeros(num_envs)
     started = time.perf_counter()
-    for batch in collector if steps < total_steps else ():
+    batches = iter(collector if steps < total_steps else ())
+    while True:
+        with clock("collect"):
+            batch = next(batches, None)
+        if batch is None:
+            break
         frames = batch.numel()
         steps += frames
         exploration.step(frames)
-        rb.extend_episodes(batch)
+        with clock("buffer_write"):
+            rb.extend_episodes(batch)
         done = batch.get(("next", "done")).reshape(num_envs, -1).cpu()
         reward = batch.get(("next", "reward")).reshape(num_envs, -1).cpu()
         recent.extend(batch.get(("next", "terminated")).reshape(num_envs, -1)[done.to(device)].tolist())
@@ -201,15 +246,18 @@ def train_dqn_her(
         if len(rb) >= warmup_steps:
             updates_due += frames * updates_per_step
             while updates_due >= 1:
-                last_loss = float(update(rb.sample()))
+                last_loss = update()
                 updates_due -= 1
         if steps - last_eval >= eval_every or steps >= total_steps:
             last_eval = steps
+            last_loss = float(last_loss)
+            with clock("evaluation"):
+                eval_success = greedy_success_rate(actor, eval_env, seed + 10_000)
             row = {
                 "env_steps": steps,
                 "success_rate": sum(recent) / max(len(recent), 1),
                 "episode_return": sum(returns) / max(len(returns), 1),
-                "eval_success_rate": greedy_success_rate(actor, eval_env, seed + 10_000),
+                "eval_success_rate": eval_success,
                 "loss": last_loss,
                 "epsilon": float(exploration.eps),
                 "wall_s": elapsed + time.perf_counter() - started,
@@ -255,6 +303,7 @@ def run_dqn_her(cfg) -> dict:
         )
     if cfg.buffer.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
+    autocast_context(torch.device("cpu"), cfg.autocast)  # an unknown name fails here
     device = resolve_device(cfg.device)
     env_kwargs = kwargs_of(cfg.env)
     probe = Nav2DEnv(**env_kwargs, seed=0)
@@ -300,7 +349,7 @@ def run_dqn_her(cfg) -> dict:
     out = train_dqn_her(
         encoder, env_kwargs=env_kwargs, total_steps=int(cfg.total_steps), num_envs=int(cfg.collector.num_envs),
         steps_per_batch=int(cfg.collector.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
-        batch_size=int(cfg.batch_size), lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
+        batch_size=int(cfg.batch_size), autocast=cfg.autocast, lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
         eps_init=float(cfg.exploration.eps_init), eps_end=float(cfg.exploration.eps_end),
         eps_steps=int(cfg.exploration.eps_steps), capacity=int(cfg.buffer.capacity),
         strategy=cfg.buffer.strategy, her_ratio=float(cfg.buffer.her_ratio),

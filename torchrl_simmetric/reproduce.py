@@ -50,14 +50,15 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
               f"out_dir={pretrain_dir}", "resume=true", f"progress={cfg.progress}",
               *list(cfg.pretrain_overrides)])
 
-    # 3. DQN+HER for every init x seed, one Hydra multirun.
+    # 3. DQN+HER for every init x seed, one Hydra multirun (resume=true: rerunning the command
+    # continues killed runs from their checkpoints and only re-summarises finished ones).
     sweep = root / "dqn"
     inits = ",".join(cfg.inits)
     seeds = ",".join(str(s) for s in cfg.seeds)
     _run([sys.executable, str(RECIPES / "dqn_her.py"), "--multirun", f"hydra/launcher={cfg.launcher}",
           f"hydra.launcher.n_jobs={cfg.n_jobs}", f"hydra.sweep.dir={root / '.hydra_sweep'}", *common,
           f"init={inits}", f"seed={seeds}", f"encoder_path={pretrain_dir}",
-          f"out_dir={sweep}/${{init}}_${{seed}}", "progress=false", *list(cfg.dqn_overrides)],
+          f"out_dir={sweep}/${{init}}_${{seed}}", "resume=true", "progress=false", *list(cfg.dqn_overrides)],
          threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)))
 
     # 4. Figure 2 and the tables.
