@@ -1,4 +1,4 @@
-"""Environments: the batched Nav2D grid world and its layouts."""
+"""Environments: the batched Nav2D grid world, its layouts, and the egocentric point mass."""
 from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, bfs_distance, is_reachable, render_observation
 from torchrl_simmetric.envs.layouts import (
     CorridorLayout,
@@ -11,10 +11,12 @@ from torchrl_simmetric.envs.layouts import (
     register_layout,
 )
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
+from torchrl_simmetric.envs.point_mass import EgocentricPointMassEnv, render_egocentric
 
 __all__ = [
     "ACTION_DELTAS",
     "CorridorLayout",
+    "EgocentricPointMassEnv",
     "LayoutSample",
     "Nav2DEnv",
     "Nav2DLayout",
@@ -26,5 +28,6 @@ __all__ = [
     "bfs_distance",
     "get_layout",
     "register_layout",
+    "render_egocentric",
     "render_observation",
 ]

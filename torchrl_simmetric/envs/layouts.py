@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import torch
 
+from torchrl_simmetric.envs.grid import bitboard_contains, distance_planes
+
 __all__ = [
     "Nav2DParams",
     "LayoutSample",
@@ -27,6 +29,7 @@ __all__ = [
     "register_layout",
     "get_layout",
     "available_layouts",
+    "WorldPool",
 ]
 
 
@@ -295,3 +298,62 @@ def available_layouts() -> list[str]:
 
 register_layout("random", RandomLayout())
 register_layout("corridor", CorridorLayout())
+
+
+class WorldPool:
+    """Worlds drawn from a layout in seeded chunks, each with the goal's BFS distance field.
+
+    Both envs (Nav2D and the point mass) draw their episodes' layouts from one of these.
+    Worlds are drawn in chunks of at least ``chunk`` and handed out in order, so that the
+    per-reset cost of drawing and path-checking stays small when worlds finish a few at a time;
+    the sequence is fixed by the generator's seed. A draw the layout rejects, or (for layouts
+    with ``requires_path``) one whose goal cannot be reached, is redrawn.
+
+    :meth:`take` returns ``(obstacles [n, H, W], start [n, 2], goal [n, 2], reached, planes)``,
+    the last two the goal's distance field (see :func:`~torchrl_simmetric.envs.grid.distance_planes`).
+    """
+
+    #: Redraws allowed per world before a layout is declared unable to produce solvable worlds.
+    MAX_LAYOUT_TRIES = 1000
+
+    def __init__(self, layout_name: str, params: Nav2DParams, generator: torch.Generator,
+                 device: torch.device, chunk: int = 256):
+        self.layout_name, self.layout, self.params = layout_name, get_layout(layout_name), params
+        self.generator, self.device, self.chunk = generator, device, chunk
+        self._pool = None
+
+    def clear(self) -> None:
+        """Forget the drawn worlds (after reseeding: they must not leak into the new stream)."""
+        self._pool = None
+
+    def draw(self, num: int) -> tuple[torch.Tensor, ...]:
+        pending = torch.arange(num, device=self.device)
+        out = None
+        for _ in range(self.MAX_LAYOUT_TRIES):
+            draw = self.layout.sample(len(pending), self.params, self.generator, self.device)
+            reached, planes = distance_planes(draw.obstacles, draw.goal)
+            ok = draw.valid
+            if self.layout.requires_path:
+                ok = ok & bitboard_contains(reached, draw.start)
+            drawn = (draw.obstacles, draw.start, draw.goal, reached, planes)
+            if out is None:
+                out = tuple(t.new_zeros((num, *t.shape[1:])) for t in drawn)
+            idx = pending[ok]
+            for dst, src in zip(out, drawn):
+                dst[idx] = src[ok]
+            pending = pending[~ok]
+            if len(pending) == 0:
+                return out
+        raise RuntimeError(
+            f"layout {self.layout_name!r} produced no solvable world in {self.MAX_LAYOUT_TRIES} "
+            f"draws with {self.params}: lower num_obstacles, obstacle_diameter or min_goal_dist."
+        )
+
+    def take(self, num: int) -> tuple[torch.Tensor, ...]:
+        pool = self._pool
+        if pool is None or len(pool[0]) < num:
+            fresh = self.draw(max(num, self.chunk))
+            pool = fresh if pool is None else tuple(torch.cat(pair) for pair in zip(pool, fresh))
+        taken = tuple(t[:num] for t in pool)
+        self._pool = tuple(t[num:] for t in pool)
+        return taken

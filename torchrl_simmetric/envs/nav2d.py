@@ -5,25 +5,24 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.data import Bounded, Categorical, Composite
 
+from torchrl_simmetric.envs.common import StatefulBatchedEnv
 from torchrl_simmetric.envs.grid import (
     ACTION_DELTAS,
     MAX_GRID_SIZE,
     NUM_ACTIONS,
-    bitboard_contains,
     distance_at,
     distance_planes,
     neighbour_cells,
     render_observation,
 )
-from torchrl_simmetric.envs.layouts import Nav2DParams, get_layout
+from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 
 __all__ = ["Nav2DEnv"]
 
 
-class Nav2DEnv(EnvBase):
+class Nav2DEnv(StatefulBatchedEnv):
     """Goal-reaching on a grid with obstacles (Black, "Recursive State Similarity Metrics", Sec. 5.1).
 
     ## Description
@@ -87,8 +86,6 @@ class Nav2DEnv(EnvBase):
     """
 
     NUM_ACTIONS = NUM_ACTIONS
-    #: Redraws allowed per world before a layout is declared unable to produce solvable worlds.
-    MAX_LAYOUT_TRIES = 1000
 
     def __init__(
         self,
@@ -143,6 +140,7 @@ class Nav2DEnv(EnvBase):
         self._expert_generator = torch.Generator(device=self.device)
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
+        self._worlds = WorldPool(layout, self.params, self._generator, self.device, chunk=max(4 * self._num_worlds, 256))
         self.set_seed(seed)
         self._allocate_state()
 
@@ -195,55 +193,15 @@ class Nav2DEnv(EnvBase):
         self._deltas = torch.tensor(ACTION_DELTAS, dtype=torch.int64, device=dev)
         self._all_actions = torch.arange(NUM_ACTIONS, device=dev).expand(n, NUM_ACTIONS)
         self._last_observation = None  # the latest emitted observation (kept alive, see _is_current)
-        self._pool = None
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
             return
         self._generator.manual_seed(int(seed))
         self._expert_generator.manual_seed(int(seed) + 1)
-        self._pool = None  # worlds drawn under the old seed must not leak into the new one
+        self._worlds.clear()  # worlds drawn under the old seed must not leak into the new one
 
     # ------------------------------------------------------------------ reset / step
-    def _draw_worlds(self, num: int) -> tuple[torch.Tensor, ...]:
-        """Draw ``num`` worlds from the layout, redrawing rejected ones.
-
-        Returns obstacles, start, goal and the goal's distance field (``reached``, ``planes``).
-        """
-        pending = torch.arange(num, device=self.device)
-        out = None
-        for _ in range(self.MAX_LAYOUT_TRIES):
-            draw = self.layout.sample(len(pending), self.params, self._generator, self.device)
-            reached, planes = distance_planes(draw.obstacles, draw.goal)
-            ok = draw.valid
-            if self.layout.requires_path:
-                ok = ok & bitboard_contains(reached, draw.start)
-            drawn = (draw.obstacles, draw.start, draw.goal, reached, planes)
-            if out is None:
-                out = tuple(t.new_zeros((num, *t.shape[1:])) for t in drawn)
-            idx = pending[ok]
-            for dst, src in zip(out, drawn):
-                dst[idx] = src[ok]
-            pending = pending[~ok]
-            if len(pending) == 0:
-                return out
-        raise RuntimeError(
-            f"layout {self.layout_name!r} produced no solvable world in {self.MAX_LAYOUT_TRIES} "
-            f"draws with {self.params}: lower num_obstacles, obstacle_diameter or min_goal_dist."
-        )
-
-    def _take_worlds(self, num: int) -> tuple[torch.Tensor, ...]:
-        """``num`` fresh worlds. They are drawn in chunks of at least ``4 * N`` and handed out
-        in order, so that the per-reset cost of drawing and path-checking stays small when
-        worlds finish a few at a time; the sequence is still fixed by the seed."""
-        pool = self._pool
-        if pool is None or len(pool[0]) < num:
-            fresh = self._draw_worlds(max(num, 4 * self._num_worlds, 256))
-            pool = fresh if pool is None else tuple(torch.cat(pair) for pair in zip(pool, fresh))
-        taken = tuple(t[:num] for t in pool)
-        self._pool = tuple(t[num:] for t in pool)
-        return taken
-
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -252,7 +210,7 @@ class Nav2DEnv(EnvBase):
         if mask is not None:
             idx = idx[mask]
         if len(idx):
-            obstacles, start, goal, reached, planes = self._take_worlds(len(idx))
+            obstacles, start, goal, reached, planes = self._worlds.take(len(idx))
             self._reached[idx] = reached
             self._planes[idx] = planes
             self._obstacles[idx] = obstacles
@@ -265,24 +223,6 @@ class Nav2DEnv(EnvBase):
             self._started[idx] = True
         flags = torch.zeros(self._num_worlds, 1, dtype=torch.bool, device=self.device)
         return self._output(done=flags, terminated=flags.clone(), truncated=flags.clone())
-
-    def _reset_proc_data(self, tensordict, tensordict_reset):
-        """Merge a partial reset into ``tensordict`` without TorchRL's generic ``where``.
-
-        The env is stateful and ``_reset`` returns the current state of *every* world (the
-        reset ones and the others alike), so the reset output can replace the entries of the
-        caller's tensordict as they are. TorchRL's generic merge would instead run a ``where``
-        over every entry of the batch, which for the image observation costs more than the
-        step itself. Entries absent from the reset output are left as they were.
-        """
-        reset = None if tensordict is None else tensordict.get("_reset", None)
-        if reset is None or bool(reset.all()):
-            return super()._reset_proc_data(tensordict, tensordict_reset)
-        self._complete_done(self.full_done_spec, tensordict_reset)
-        self._reset_check_done(tensordict, tensordict_reset)
-        tensordict.pop("_reset")
-        tensordict.update(tensordict_reset)
-        return tensordict
 
     def _output(self, **entries) -> TensorDictBase:
         """The env's current worlds as a tensordict (plus ``entries``)."""

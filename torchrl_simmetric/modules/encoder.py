@@ -100,6 +100,8 @@ class CoordConvEncoder(nn.Module):
                 f"{tuple(observation.shape[-3:])}: rebuild it from this env's observation spec."
             )
         batch = observation.shape[:-3]
+        if not observation.is_floating_point():  # uint8 images (the point mass): scale to [0, 1]
+            observation = observation.float() / 255.0
         x = observation.reshape(-1, *self.observation_shape)
         coords = self.coords.to(x.dtype).expand(x.shape[0], -1, -1, -1)
         x = torch.cat((x, coords), 1)

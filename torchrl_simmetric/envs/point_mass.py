@@ -1,0 +1,489 @@
+"""The paper's Egocentric Point Mass: Nav2D's task with MuJoCo point-mass physics and an
+egocentric camera, as a batched TorchRL environment."""
+from __future__ import annotations
+
+import copy
+from typing import Sequence
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite
+
+from torchrl_simmetric.envs.common import StatefulBatchedEnv
+from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, distance_at
+from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
+
+__all__ = ["EgocentricPointMassEnv", "POINT_MASS_ACTIONS", "PALETTE", "point_mass_xml", "render_egocentric"]
+
+#: Acceleration direction of each action, (row axis, column axis): the released code's order.
+POINT_MASS_ACTIONS = ((-1, 0), (0, -1), (0, 1), (1, 0), (1, 1), (-1, -1), (-1, 1), (1, -1))
+
+#: Colours (uint8 RGB) of the egocentric image, by class.
+PALETTE = {
+    "free": (235, 235, 235),
+    "obstacle": (200, 40, 40),
+    "outside": (90, 90, 90),  # beyond the arena's walls
+    "goal": (40, 80, 220),
+    "agent": (40, 170, 60),
+    "line": (0, 0, 0),  # the goal-direction line
+}
+_CLASSES = {name: i for i, name in enumerate(PALETTE)}
+
+
+def point_mass_xml(
+    grid_size: int, *, agent_radius: float, mass: float, damping: float, gear: float, timestep: float
+) -> str:
+    """MJCF of the arena: a planar point mass (two slide joints with damping, one motor each),
+    four walls around ``[0, G] x [0, G]`` and one unit box per cell of the grid. A cell's box
+    takes part in collisions only while that cell is an obstacle (its ``contype`` /
+    ``conaffinity`` are switched at reset), so the model is compiled once and never again.
+    The boxes are compiled as colliding: MuJoCo also filters contacts per body with masks it
+    derives at compile time, so a geom compiled with zero masks could never be switched on."""
+    g = float(grid_size)
+    half = g / 2
+    walls = [
+        (half, -0.5, half + 1, 0.5), (half, g + 0.5, half + 1, 0.5),  # x = row axis, y = col axis
+        (-0.5, half, 0.5, half + 1), (g + 0.5, half, 0.5, half + 1),
+    ]
+    wall_xml = "\n".join(
+        f'    <geom name="wall{i}" type="box" pos="{x} {y} 0" size="{sx} {sy} 0.5" rgba=".35 .35 .35 1"/>'
+        for i, (x, y, sx, sy) in enumerate(walls)
+    )
+    cell_xml = "\n".join(
+        f'    <geom name="cell_{r}_{c}" type="box" pos="{r + 0.5} {c + 0.5} 0" size="0.5 0.5 0.5" '
+        f'contype="1" conaffinity="1" rgba=".8 .15 .15 1"/>'
+        for r in range(grid_size) for c in range(grid_size)
+    )
+    return f"""<mujoco model="egocentric_point_mass">
+  <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>
+  <worldbody>
+{wall_xml}
+{cell_xml}
+    <body name="agent">
+      <joint name="row" type="slide" axis="1 0 0" damping="{damping}"/>
+      <joint name="col" type="slide" axis="0 1 0" damping="{damping}"/>
+      <geom name="agent" type="sphere" size="{agent_radius}" mass="{mass}" rgba=".15 .65 .25 1"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="row" gear="{gear}" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="col" gear="{gear}" ctrlrange="-1 1" ctrllimited="true"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def render_egocentric(
+    obstacles: torch.Tensor,
+    position: torch.Tensor,
+    goal: torch.Tensor | None,
+    *,
+    image_size: int = 64,
+    view_size: float = 6.0,
+    goal_radius: float = 0.5,
+    agent_radius: float = 0.3,
+) -> torch.Tensor:
+    """Egocentric RGB frames of a batch of arenas: uint8 ``[N, 3, S, S]``.
+
+    A vectorised rasteriser of the known geometry. Each pixel centre is mapped to arena
+    coordinates (the agent at the image centre, image rows along the arena's row axis, a
+    square window of ``view_size`` cells) and coloured (:data:`PALETTE`) by what lies there:
+    the cell's obstacle or free floor, or the outside of the walls; then the goal disk, the
+    agent disk, and a one-pixel black line from the centre towards the goal (as long as the
+    distance to the goal, or the window, allows) are drawn over it. ``goal=None`` draws
+    neither goal nor line (the datasets' masked observations).
+
+    Args:
+        obstacles: bool ``[N, G, G]`` obstacle cells.
+        position: float ``[N, 2]`` agent positions (row, col) in cell units.
+        goal: float ``[N, 2]`` goal positions, or None.
+    """
+    n, size = obstacles.shape[0], obstacles.shape[-1]
+    dev, s = position.device, image_size
+    pixel = view_size / s
+    offsets = (torch.arange(s, device=dev, dtype=torch.float32) + 0.5) * pixel - view_size / 2
+    position = position.to(torch.float32)
+    row = position[:, 0, None] + offsets  # [N, S] arena row of each image row
+    col = position[:, 1, None] + offsets  # [N, S] arena column of each image column
+    colours = torch.tensor(list(PALETTE.values()), dtype=torch.uint8, device=dev)
+    # The view is axis-aligned: a pixel's cell row depends on its image row only and its cell
+    # column on its image column, so the floor is two gathers from the cells' colours (padded
+    # with the outside colour) instead of a lookup per pixel.
+    pad = int(view_size / 2) + 2
+    wide = size + 2 * pad
+    cell_rgb = colours[_CLASSES["outside"]].view(1, 3, 1, 1).repeat(n, 1, wide, wide)
+    inner = torch.where(obstacles.to(dev).unsqueeze(1), colours[_CLASSES["obstacle"]].view(1, 3, 1, 1),
+                        colours[_CLASSES["free"]].view(1, 3, 1, 1))
+    cell_rgb[:, :, pad:-pad, pad:-pad] = inner
+    r = (row.floor().long() + pad).clamp(0, wide - 1)
+    c = (col.floor().long() + pad).clamp(0, wide - 1)
+    rows = cell_rgb.gather(2, r.view(n, 1, s, 1).expand(n, 3, s, wide))  # [N, 3, S, wide]
+    image = rows.gather(3, c.view(n, 1, 1, s).expand(n, 3, s, s))  # [N, 3, S, S]
+    flat = image.view(n, 3, s * s)
+    centre = (s // 2) * s + s // 2  # pixels to skip are sent here; the agent and line cover it
+    if goal is not None:
+        # The goal disk: only the pixels of a small box around it are tested, then painted.
+        goal = goal.to(dev, torch.float32)
+        box = int(2 * goal_radius / pixel) + 3
+        rel = (goal - position + view_size / 2) / pixel - 0.5  # goal centre in pixel units [N, 2]
+        corner = (rel - goal_radius / pixel).floor().long()  # [N, 2]
+        steps = torch.arange(box, device=dev)
+        i = corner[:, :1] + steps  # [N, box]
+        j = corner[:, 1:] + steps
+        near = (i.unsqueeze(-1) - rel[:, :1, None]).square() + (j.unsqueeze(-2) - rel[:, 1:, None]).square()
+        inside = (near <= (goal_radius / pixel) ** 2)
+        inside &= ((i >= 0) & (i < s)).unsqueeze(-1) & ((j >= 0) & (j < s)).unsqueeze(-2)
+        index = torch.where(inside, i.unsqueeze(-1) * s + j.unsqueeze(-2), centre).view(n, 1, -1)
+        flat.scatter_(2, index.expand(n, 3, -1), colours[_CLASSES["goal"]].view(1, 3, 1).expand(n, 3, index.shape[-1]).contiguous())
+    agent = (offsets.view(-1, 1).square() + offsets.view(1, -1).square() <= agent_radius**2).flatten()
+    flat[:, :, agent.nonzero().flatten()] = colours[_CLASSES["agent"]].view(1, 3, 1)
+    if goal is not None:
+        towards = goal - position
+        length = towards.norm(dim=-1, keepdim=True)  # [N, 1]
+        unit = towards / length.clamp_min(1e-6)
+        t = torch.arange(0, 2 * s, device=dev, dtype=torch.float32) * (pixel / 2)  # half-pixel steps
+        t = torch.minimum(t, length.clamp(max=view_size))  # points past the end repeat the last one
+        i = ((t * unit[:, :1] + view_size / 2) / pixel).floor().long()
+        j = ((t * unit[:, 1:] + view_size / 2) / pixel).floor().long()
+        on = (i >= 0) & (i < s) & (j >= 0) & (j < s)
+        index = torch.where(on, i * s + j, torch.full_like(i, centre))  # off-image points -> centre
+        flat.scatter_(2, index.unsqueeze(1).expand(n, 3, -1), 0)  # the line is black
+    return image
+
+
+class EgocentricPointMassEnv(StatefulBatchedEnv):
+    """Goal-reaching with point-mass physics and an egocentric camera (Black, "Recursive
+    State Similarity Metrics", Sec. 5.1).
+
+    ## Description
+    Nav2D's task (obstacles on a grid of cells, start and goal redrawn every episode, a path
+    guaranteed) with a point mass simulated by MuJoCo: actions set the agent's acceleration,
+    and the agent slides, collides with obstacles and walls, and carries momentum. The camera
+    follows the agent, so only part of the arena is in view; a black line points to the goal.
+    One env object simulates ``batch_size`` arenas (one ``MjData`` and ``MjModel`` copy each,
+    stepped on the CPU); images are rendered in torch on ``device``.
+
+    ## Observation Space
+    ``"observation"``: uint8 ``[*B, 3 * frame_stack, S, S]``, the last ``frame_stack`` RGB
+    frames, oldest first (see :func:`render_egocentric` for what is drawn). Networks take it
+    as float: :class:`~torchrl_simmetric.modules.CoordConvEncoder` scales uint8 input to [0, 1].
+    ``"achieved_goal"`` (the agent's position), ``"desired_goal"`` (the goal's position) and
+    ``"velocity"``: float32 ``[*B, 2]``, (row, col) in cell units (per second for the velocity).
+
+    ## Action Space
+    Categorical int64 ``[*B]``, 8 actions: the accelerations :data:`POINT_MASS_ACTIONS`
+    (the released code's 4 axis and 4 diagonal directions, in its order).
+
+    ## Transition Dynamics
+    The action's control is held for ``frame_skip`` MuJoCo steps of ``timestep`` seconds.
+    Joint damping gives a top speed of ``gear / damping`` cells per second along an axis.
+
+    ## Reward
+    ``("next", "reward")`` float32 ``[*B, 1]``: 0 on reaching the goal, -1 otherwise.
+
+    ## Starting State
+    Drawn by a Nav2D layout (``"random"``: ``num_obstacles`` unit obstacles, start and goal at
+    free cell centres with L1 cell distance >= ``min_goal_dist`` and a path between them); the
+    agent starts at rest at its start cell's centre.
+
+    ## Episode End
+    ``terminated`` once the agent's centre is within ``goal_radius`` of the goal; ``truncated``
+    after ``max_steps`` steps (the released code: 120).
+
+    ## Arguments
+    Args:
+        grid_size: cells per side of the arena.
+        num_obstacles: obstacles drawn per episode (unit cells).
+        min_goal_dist: minimum L1 distance in cells between start and goal.
+        max_steps: steps before truncation.
+        layout: a registered Nav2D layout (``"random"`` or ``"corridor"``).
+        image_size: side of the rendered frames, in pixels.
+        view_size: side of the square window in view, in cells.
+        frame_stack: frames per observation (the released code stacked 2, so that velocity
+            can be seen).
+        frame_skip: MuJoCo steps per env step (the released code: 5).
+        goal_radius: distance to the goal that counts as reaching it (the released code: 0.5).
+
+    Keyword Args:
+        agent_radius, mass, damping, gear, timestep: the physics.
+        batch_size: ``()`` or ``(N,)``.
+        device: where outputs (and rendering) live; physics always runs on the CPU.
+        seed: seed of the env's ``torch.Generator``.
+
+    Examples:
+        >>> env = EgocentricPointMassEnv(batch_size=(4,), seed=0)
+        >>> td = env.reset()
+        >>> td["observation"].shape
+        torch.Size([4, 6, 64, 64])
+        >>> td = env.step(td.set("action", env.expert_action(td)))
+    """
+
+    NUM_ACTIONS = len(POINT_MASS_ACTIONS)
+    #: ``frame_skip`` is physics sub-steps inside one step, not TorchRL's repeat-the-step wrapper.
+    _has_frame_skip = True
+
+    def __init__(
+        self,
+        grid_size: int = 10,
+        num_obstacles: int = 10,
+        min_goal_dist: int = 5,
+        max_steps: int = 120,
+        layout: str = "random",
+        image_size: int = 64,
+        view_size: float = 6.0,
+        frame_stack: int = 2,
+        frame_skip: int = 5,
+        goal_radius: float = 0.5,
+        *,
+        agent_radius: float = 0.3,
+        mass: float = 1.0,
+        damping: float = 2.0,
+        gear: float = 5.0,
+        timestep: float = 0.02,
+        batch_size: Sequence[int] | torch.Size = (),
+        device: torch.device | str | None = None,
+        seed: int | None = None,
+    ):
+        batch_size = torch.Size(batch_size)
+        if len(batch_size) > 1:
+            raise ValueError(
+                f"EgocentricPointMassEnv takes batch_size=() or (N,), got {tuple(batch_size)}: "
+                "flatten your arenas into one batch dimension."
+            )
+        for name, value, low in (
+            ("grid_size", grid_size, 2), ("num_obstacles", num_obstacles, 0), ("min_goal_dist", min_goal_dist, 1),
+            ("max_steps", max_steps, 1), ("image_size", image_size, 8), ("frame_stack", frame_stack, 1),
+            ("frame_skip", frame_skip, 1),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+        for name, value in (("view_size", view_size), ("goal_radius", goal_radius), ("agent_radius", agent_radius),
+                            ("mass", mass), ("damping", damping), ("gear", gear), ("timestep", timestep)):
+            if not float(value) > 0:
+                raise ValueError(f"{name} must be > 0, got {value!r}.")
+        if grid_size > MAX_GRID_SIZE:
+            raise ValueError(f"grid_size must be <= {MAX_GRID_SIZE}, got {grid_size}.")
+        if agent_radius >= 0.5:
+            raise ValueError(
+                f"agent_radius={agent_radius} does not fit through a one-cell gap: use a radius < 0.5."
+            )
+        self.params = Nav2DParams(grid_size, num_obstacles, 1, min_goal_dist)
+        self.layout_name = layout
+        get_layout(layout).check(self.params)
+        self.grid_size, self.num_obstacles, self.min_goal_dist = grid_size, num_obstacles, min_goal_dist
+        self.max_steps, self.image_size, self.view_size = max_steps, image_size, float(view_size)
+        self.frame_stack, self.frame_skip, self.goal_radius = frame_stack, frame_skip, float(goal_radius)
+        self.physics = dict(agent_radius=float(agent_radius), mass=float(mass), damping=float(damping),
+                            gear=float(gear), timestep=float(timestep))
+        device = torch.device(device) if device is not None else torch.device("cpu")
+        super().__init__(device=device, batch_size=batch_size)
+        self._num_worlds = batch_size.numel() if len(batch_size) else 1
+        self._make_spec()
+        self._generator = torch.Generator()  # layouts are drawn on the CPU, next to the physics
+        self._worlds = WorldPool(layout, self.params, self._generator, torch.device("cpu"),
+                                 chunk=max(4 * self._num_worlds, 64))
+        self._build_physics()
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, ()).item())
+        self.set_seed(seed)
+
+    @property
+    def constructor_kwargs(self) -> dict:
+        """The arguments that rebuild this env (recorded with datasets and runs)."""
+        return {
+            "grid_size": self.grid_size, "num_obstacles": self.num_obstacles, "min_goal_dist": self.min_goal_dist,
+            "max_steps": self.max_steps, "layout": self.layout_name, "image_size": self.image_size,
+            "view_size": self.view_size, "frame_stack": self.frame_stack, "frame_skip": self.frame_skip,
+            "goal_radius": self.goal_radius, **self.physics,
+        }
+
+    @property
+    def step_seconds(self) -> float:
+        """Simulated seconds per env step."""
+        return self.frame_skip * self.physics["timestep"]
+
+    # ------------------------------------------------------------------ specs and state
+    def _make_spec(self) -> None:
+        shape, dev, g, s = self.batch_size, self.device, float(self.grid_size), self.image_size
+        position = Bounded(0.0, g, shape=(*shape, 2), dtype=torch.float32, device=dev)
+        top_speed = 2 * self.physics["gear"] / self.physics["damping"]
+        self.observation_spec = Composite(
+            observation=Bounded(0, 255, shape=(*shape, 3 * self.frame_stack, s, s), dtype=torch.uint8, device=dev),
+            achieved_goal=position,
+            desired_goal=position.clone(),
+            velocity=Bounded(-top_speed, top_speed, shape=(*shape, 2), dtype=torch.float32, device=dev),
+            shape=shape,
+            device=dev,
+        )
+        self.action_spec = Categorical(self.NUM_ACTIONS, shape=shape, dtype=torch.int64, device=dev)
+        self.reward_spec = Bounded(-1.0, 0.0, shape=(*shape, 1), dtype=torch.float32, device=dev)
+        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev)
+
+    def _build_physics(self) -> None:
+        n, g = self._num_worlds, self.grid_size
+        base = mujoco.MjModel.from_xml_string(point_mass_xml(g, **self.physics))
+        self._models = [base] + [copy.deepcopy(base) for _ in range(n - 1)]
+        self._datas = [mujoco.MjData(m) for m in self._models]
+        first = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, "cell_0_0")
+        self._cell_geoms = slice(first, first + g * g)
+        self._controls = np.asarray(POINT_MASS_ACTIONS, dtype=np.float64)
+        self._obstacles = torch.zeros(n, g, g, dtype=torch.bool)
+        self._goal = torch.zeros(n, 2)
+        self._goal_cell = torch.zeros(n, 2, dtype=torch.int64)
+        self._qpos = np.zeros((n, 2))
+        self._qvel = np.zeros((n, 2))
+        self._steps = torch.zeros(n, dtype=torch.int64)
+        self._started = torch.zeros(n, dtype=torch.bool)
+        self._frames = torch.zeros(n, self.frame_stack, 3, self.image_size, self.image_size, dtype=torch.uint8,
+                                   device=self.device)
+        self._reached = torch.zeros(n, g, dtype=torch.int64)
+        self._planes = torch.zeros(n, (g * g).bit_length(), g, dtype=torch.int64)
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            return
+        self._generator.manual_seed(int(seed))
+        self._worlds.clear()
+
+    # ------------------------------------------------------------------ reset / step
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        idx = torch.arange(self._num_worlds)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            idx = idx[tensordict.get("_reset").reshape(self._num_worlds).cpu()]
+        if len(idx):
+            obstacles, start, goal, reached, planes = self._worlds.take(len(idx))
+            self._obstacles[idx], self._goal_cell[idx] = obstacles, goal
+            self._goal[idx] = goal.float() + 0.5
+            self._reached[idx], self._planes[idx] = reached, planes
+            self._steps[idx] = 0
+            self._started[idx] = True
+            flags = obstacles.reshape(len(idx), -1).numpy().astype(np.int32)
+            for j, i in enumerate(idx.tolist()):
+                model, data = self._models[i], self._datas[i]
+                model.geom_contype[self._cell_geoms] = flags[j]
+                model.geom_conaffinity[self._cell_geoms] = flags[j]
+                mujoco.mj_resetData(model, data)
+                data.qpos[:] = start[j].numpy() + 0.5
+                mujoco.mj_forward(model, data)
+                self._qpos[i], self._qvel[i] = data.qpos, data.qvel
+            frame = self._render(idx)
+            self._frames[idx.to(self.device)] = frame.unsqueeze(1).expand(-1, self.frame_stack, -1, -1, -1)
+        flags = torch.zeros(self._num_worlds, 1, dtype=torch.bool, device=self.device)
+        return self._output(done=flags, terminated=flags.clone(), truncated=flags.clone())
+
+    def _render(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        idx = torch.arange(self._num_worlds) if idx is None else idx
+        position = torch.from_numpy(self._qpos[idx.numpy()]).float().to(self.device)
+        return render_egocentric(
+            self._obstacles[idx].to(self.device), position, self._goal[idx].to(self.device),
+            image_size=self.image_size, view_size=self.view_size, goal_radius=self.goal_radius,
+            agent_radius=self.physics["agent_radius"],
+        )
+
+    def _output(self, **entries) -> TensorDictBase:
+        dev, shape = self.device, self.batch_size
+        n = self._num_worlds
+        obs = self._frames.reshape(n, 3 * self.frame_stack, self.image_size, self.image_size)
+        entries.update(
+            observation=obs,
+            achieved_goal=torch.from_numpy(self._qpos).float().to(dev),
+            desired_goal=self._goal.to(dev),
+            velocity=torch.from_numpy(self._qvel).float().to(dev),
+        )
+        return TensorDict({k: v.reshape(*shape, *v.shape[1:]) for k, v in entries.items()}, batch_size=shape, device=dev)
+
+    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        if action is None:
+            raise KeyError(
+                f'EgocentricPointMassEnv.step needs an "action" entry: int64 actions in [0, {self.NUM_ACTIONS}).'
+            )
+        if tuple(action.shape) != tuple(self.batch_size):
+            raise ValueError(
+                f"action must have shape {tuple(self.batch_size)} (one int per arena), got "
+                f"{tuple(action.shape)}: pass class indices, not one-hot vectors or a time dim."
+            )
+        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
+            raise TypeError(f"action must be an integer tensor, got {action.dtype}: cast it with .long().")
+        action = action.reshape(self._num_worlds).cpu().to(torch.int64)
+        bad = (action < 0) | (action >= self.NUM_ACTIONS)
+        if bool(bad.any()):
+            raise ValueError(f"actions must lie in [0, {self.NUM_ACTIONS}), got {action[bad][:5].tolist()}.")
+        return action
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not bool(self._started.all()):
+            raise RuntimeError("EgocentricPointMassEnv.step called before reset: call env.reset() first.")
+        action = self._check_action(tensordict.get("action", None)).numpy()
+        controls, skip = self._controls[action], self.frame_skip
+        for i, (model, data) in enumerate(zip(self._models, self._datas)):
+            data.ctrl[:] = controls[i]
+            mujoco.mj_step(model, data, skip)
+            self._qpos[i], self._qvel[i] = data.qpos, data.qvel
+        self._steps += 1
+        distance = (torch.from_numpy(self._qpos).float() - self._goal).norm(dim=-1)
+        terminated = distance <= self.goal_radius
+        truncated = (self._steps >= self.max_steps) & ~terminated
+        self._frames = torch.cat((self._frames[:, 1:], self._render().unsqueeze(1)), 1)
+        dev = self.device
+        reward = terminated.to(torch.float32) - 1.0
+        return self._output(
+            reward=reward.unsqueeze(-1).to(dev),
+            done=(terminated | truncated).unsqueeze(-1).to(dev),
+            terminated=terminated.unsqueeze(-1).to(dev),
+            truncated=truncated.unsqueeze(-1).to(dev),
+        )
+
+    # ------------------------------------------------------------------ expert
+    def expert_action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The action that best follows a shortest cell path to the goal, for every arena.
+
+        Waypoints come from the BFS distance field of the episode's cell grid (computed when
+        the layout was drawn): the target is the centre of the neighbouring cell one step
+        closer to the goal, or the goal itself from the goal's cell. The controller wants a
+        velocity of top speed towards the target (slowing down within a cell of the goal) and
+        picks, among the 8 accelerations, the one whose velocity after this step, predicted
+        with the damped point-mass dynamics, is closest to it.
+
+        The expert acts on the env's current arenas: ``tensordict`` must be the env's latest
+        output (its ``"achieved_goal"`` / ``"velocity"`` are read; the obstacle map is the
+        env's own, since an egocentric image shows only part of it).
+
+        Returns:
+            int64 ``[*B]``.
+        """
+        shape = tensordict.batch_size
+        position = tensordict.get("achieved_goal").reshape(-1, 2).cpu().float()
+        velocity = tensordict.get("velocity").reshape(-1, 2).cpu().float()
+        current = torch.from_numpy(self._qpos).float()
+        if position.shape != current.shape or not torch.allclose(position, current, atol=1e-5):
+            raise ValueError(
+                "expert_action needs the env's current state: pass the tensordict the env last returned "
+                "(reset() or step()['next']), not a stored or edited one."
+            )
+        g = self.grid_size
+        cell = position.floor().long().clamp(0, g - 1)
+        deltas = torch.tensor(ACTION_DELTAS, dtype=torch.int64)
+        neighbours = cell.unsqueeze(1) + deltas  # [N, 4, 2]
+        on_grid = ((neighbours >= 0) & (neighbours < g)).all(-1)
+        dist = distance_at(self._reached, self._planes, neighbours.clamp(0, g - 1), width=g)
+        dist = torch.where(on_grid, dist, torch.full_like(dist, g * g + 1))
+        best = dist.argmin(-1)
+        target = neighbours[torch.arange(len(cell)), best].float() + 0.5
+        at_goal_cell = (cell == self._goal_cell).all(-1, keepdim=True)
+        target = torch.where(at_goal_cell, self._goal, target)
+
+        damping, mass, gear = self.physics["damping"], self.physics["mass"], self.physics["gear"]
+        top = gear / damping
+        offset = target - position
+        gap = offset.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        to_goal = (self._goal - position).norm(dim=-1, keepdim=True)
+        speed = top * torch.clamp(to_goal / 1.0, max=1.0).clamp_min(0.3)
+        wanted = offset / gap * speed  # [N, 2]
+        decay = float(np.exp(-damping / mass * self.step_seconds))
+        terminal = torch.tensor(POINT_MASS_ACTIONS, dtype=torch.float32) * top  # [8, 2]
+        predicted = terminal + (velocity.unsqueeze(1) - terminal) * decay  # [N, 8, 2]
+        error = (predicted - wanted.unsqueeze(1)).norm(dim=-1)
+        return error.argmin(-1).reshape(shape).to(self.device)
