@@ -6,7 +6,7 @@ defaults:
   - preset: default
 
 num_transitions: 1_000_000  # paper: 1,000,000 interactions
-epsilon: 0.5                # paper, Nav2D: 0.5 (prob. of a uniform random action)
+epsilon: ${env.dataset_epsilon}  # prob. of a uniform random action (paper: 0.5 Nav2D, 0.2 point mass)
 num_envs: 1024              # worlds stepped at once by the batched env
 frames_per_batch: 32_768    # transitions per collector batch (memory in flight)
 seed: 0

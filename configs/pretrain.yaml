@@ -9,7 +9,7 @@ defaults:
 dataset: null               # a folder from recipes/collect.py; null: collect one into out_dir/dataset
 # Used only when collecting (same names as recipes/collect.py):
 num_transitions: 1_000_000
-epsilon: 0.5
+epsilon: ${env.dataset_epsilon}
 num_envs: 1024
 frames_per_batch: 32_768
 

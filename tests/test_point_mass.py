@@ -231,3 +231,12 @@ def test_rollout_with_partial_resets_through_torchrl():
         assert torch.allclose(start - start.floor(), torch.full((2,), 0.5), atol=1e-5)
         assert data["velocity"][k, t + 1].abs().max() == 0
     np.testing.assert_array_equal(data["observation"].shape[-3:], (6, 32, 32))
+
+
+def test_a_partial_reset_does_not_rewrite_the_last_step_output():
+    env = EgocentricPointMassEnv(**SMALL, batch_size=(2,), seed=0)
+    td = env.reset()
+    nxt = env.step(td.set("action", torch.tensor([3, 3])))["next"]
+    kept = nxt.clone()
+    env.reset(nxt.clone().set("_reset", torch.tensor([[True], [False]])))
+    assert (nxt == kept).all()

@@ -9,11 +9,12 @@ from omegaconf import DictConfig, OmegaConf
 __all__ = ["collect_from_config", "env_kwargs", "resolve_device", "to_yaml"]
 
 #: Keys of an ``env`` config group that are not constructor arguments.
-_ENV_META_KEYS = ("name",)
+_ENV_META_KEYS = ("name", "dataset_epsilon")
 
 
 def env_kwargs(env_cfg: DictConfig | dict) -> dict[str, Any]:
-    """The env constructor arguments of an ``env`` config group (drops ``name``)."""
+    """The env constructor arguments of an ``env`` config group (drops ``name`` and
+    ``dataset_epsilon``)."""
     cfg = OmegaConf.to_container(env_cfg, resolve=True) if isinstance(env_cfg, DictConfig) else dict(env_cfg)
     return {k: v for k, v in cfg.items() if k not in _ENV_META_KEYS}
 

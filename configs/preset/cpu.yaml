@@ -9,7 +9,6 @@ env:
   min_goal_dist: 5
   max_steps: 30
 num_transitions: 1_000_000
-epsilon: 0.5
 total_steps: 10_000       # DQN env steps per run
 exploration:
   eps_steps: 4_000

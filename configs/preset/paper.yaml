@@ -3,7 +3,6 @@
 # 500,000 steps for each encoder with the paper's unnormalised base distance, and DQN+HER with
 # one env, batch 32, one update per step.
 num_transitions: 1_000_000
-epsilon: 0.5
 single_step:
   steps: 500_000
 multi_step:

@@ -11,6 +11,7 @@ from torchrl_simmetric.data.dataset import (
 )
 from torchrl_simmetric.data.her import HER_STRATEGIES, GoalReplayBuffer, goal_reached, sparse_goal_reward
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec, Nav2DDecoder
+from torchrl_simmetric.data.point_mass_codec import PointMassCodec, PointMassDecoder
 
 __all__ = [
     "CODECS",
@@ -20,6 +21,8 @@ __all__ = [
     "HER_STRATEGIES",
     "Nav2DCodec",
     "Nav2DDecoder",
+    "PointMassCodec",
+    "PointMassDecoder",
     "collect_dataset",
     "goal_reached",
     "load_dataset",

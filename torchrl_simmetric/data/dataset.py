@@ -30,6 +30,7 @@ from torchrl.modules import EGreedyModule
 from tqdm.auto import tqdm
 
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec
+from torchrl_simmetric.data.point_mass_codec import PointMassCodec
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
@@ -48,7 +49,7 @@ VERSION = 1
 META_FILE = "meta.json"
 
 #: Env name -> codec class; an env with a codec can be collected and loaded.
-CODECS = {"nav2d": Nav2DCodec}
+CODECS = {"nav2d": Nav2DCodec, "point_mass": PointMassCodec}
 
 
 class DatasetError(RuntimeError):

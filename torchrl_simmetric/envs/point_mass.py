@@ -171,6 +171,9 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     as float: :class:`~torchrl_simmetric.modules.CoordConvEncoder` scales uint8 input to [0, 1].
     ``"achieved_goal"`` (the agent's position), ``"desired_goal"`` (the goal's position) and
     ``"velocity"``: float32 ``[*B, 2]``, (row, col) in cell units (per second for the velocity).
+    What determines the image, for datasets that store states and render at sample time:
+    ``"frame_positions"`` float32 ``[*B, frame_stack, 2]`` (the agent's position in each
+    stacked frame, oldest first) and ``"layout"`` bool ``[*B, G, G]`` (the obstacle cells).
 
     ## Action Space
     Categorical int64 ``[*B]``, 8 actions: the accelerations :data:`POINT_MASS_ACTIONS`
@@ -314,6 +317,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             achieved_goal=position,
             desired_goal=position.clone(),
             velocity=Bounded(-top_speed, top_speed, shape=(*shape, 2), dtype=torch.float32, device=dev),
+            frame_positions=Bounded(0.0, g, shape=(*shape, self.frame_stack, 2), dtype=torch.float32, device=dev),
+            layout=Categorical(2, shape=(*shape, self.grid_size, self.grid_size), dtype=torch.bool, device=dev),
             shape=shape,
             device=dev,
         )
@@ -337,6 +342,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         self._qvel = np.zeros((n, 2))
         self._steps = torch.zeros(n, dtype=torch.int64)
         self._started = torch.zeros(n, dtype=torch.bool)
+        self._frame_pos = torch.zeros(n, self.frame_stack, 2)
         self._frames = torch.zeros(n, self.frame_stack, 3, self.image_size, self.image_size, dtype=torch.uint8,
                                    device=self.device)
         self._reached = torch.zeros(n, g, dtype=torch.int64)
@@ -369,7 +375,10 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
                 data.qpos[:] = start[j].numpy() + 0.5
                 mujoco.mj_forward(model, data)
                 self._qpos[i], self._qvel[i] = data.qpos, data.qvel
+            self._frame_pos[idx] = torch.from_numpy(self._qpos[idx.numpy()]).float().unsqueeze(1)
             frame = self._render(idx)
+            # Out of place: the last step's output holds a view of the old frames.
+            self._frames = self._frames.clone()
             self._frames[idx.to(self.device)] = frame.unsqueeze(1).expand(-1, self.frame_stack, -1, -1, -1)
         flags = torch.zeros(self._num_worlds, 1, dtype=torch.bool, device=self.device)
         return self._output(done=flags, terminated=flags.clone(), truncated=flags.clone())
@@ -390,8 +399,11 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         entries.update(
             observation=obs,
             achieved_goal=torch.from_numpy(self._qpos).float().to(dev),
-            desired_goal=self._goal.to(dev),
+            # Copies: the env's state tensors are updated in place at resets.
+            desired_goal=self._goal.to(dev, copy=True),
             velocity=torch.from_numpy(self._qvel).float().to(dev),
+            frame_positions=self._frame_pos.to(dev, copy=True),
+            layout=self._obstacles.to(dev, copy=True),
         )
         return TensorDict({k: v.reshape(*shape, *v.shape[1:]) for k, v in entries.items()}, batch_size=shape, device=dev)
 
@@ -426,6 +438,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         distance = (torch.from_numpy(self._qpos).float() - self._goal).norm(dim=-1)
         terminated = distance <= self.goal_radius
         truncated = (self._steps >= self.max_steps) & ~terminated
+        self._frame_pos = torch.cat((self._frame_pos[:, 1:], torch.from_numpy(self._qpos).float().unsqueeze(1)), 1)
         self._frames = torch.cat((self._frames[:, 1:], self._render().unsqueeze(1)), 1)
         dev = self.device
         reward = terminated.to(torch.float32) - 1.0

@@ -1,0 +1,63 @@
+"""Point-mass datasets: the compact records render back the env's own images; recipe + loader."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from torchrl_simmetric.data import PointMassCodec, load_dataset
+from torchrl_simmetric.envs import EgocentricPointMassEnv
+from torchrl_simmetric.envs.point_mass import PALETTE
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = dict(grid_size=8, num_obstacles=8, min_goal_dist=4, max_steps=40, image_size=32, view_size=5.0)
+
+
+def colour_mask(image, name):
+    colour = torch.tensor(PALETTE[name], dtype=torch.uint8).view(3, 1, 1)
+    return (image == colour).all(-3)
+
+
+def test_records_decode_to_the_env_observations():
+    env = EgocentricPointMassEnv(**SMALL, batch_size=(8,), seed=2)
+    data = env.rollout(50, break_when_any_done=False).reshape(-1)
+    codec = PointMassCodec(SMALL)
+    records = codec.transition_record(data, torch.arange(len(data)))
+    assert sum(v.element_size() * v[0].numel() for v in records.values(True, True)) <= 64  # bytes/transition
+    episodes = codec.episode_record(data)
+    decoder = codec.decoder(episodes)
+    decoder.show_goal = True  # the env's own observations show the goal
+    out = decoder(records)
+    for key in ("observation", ("next", "observation")):
+        same = (out[key] == data[key]).float().mean()
+        assert same > 0.999, (key, same)  # positions are stored to 1/512 of a cell
+    assert torch.allclose(out["achieved_goal"], data["achieved_goal"], atol=1 / 1024)
+    assert torch.equal(out["action"], data["action"])
+    assert torch.equal(out["next", "terminated"], data["next", "terminated"])
+    assert torch.allclose(out["velocity"], data["velocity"], rtol=1e-2, atol=1e-2)
+
+
+def test_collect_recipe_and_load_dataset(tmp_path):
+    out = tmp_path / "pm"
+    overrides = [f"env.{k}={v}" for k, v in SMALL.items()]
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "collect.py"), "env=point_mass", "num_transitions=3000",
+         "num_envs=16", "frames_per_batch=512", f"out_dir={out}", "progress=false", *overrides],
+        capture_output=True, text=True, cwd=ROOT, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["env"]["name"] == "point_mass" and meta["collection"]["epsilon"] == 0.2  # the paper's
+    assert meta["num_transitions"] == 3000
+    rb = load_dataset(out, batch_size=64)
+    batch = rb.sample()
+    assert batch["observation"].shape == (64, 6, 32, 32) and batch["observation"].dtype == torch.uint8
+    # Goal masked: neither the goal disk nor the goal line in any stored frame.
+    for key in ("observation", ("next", "observation")):
+        frames = batch[key].reshape(64, 2, 3, 32, 32)
+        assert not bool(colour_mask(frames, "goal").any()) and not bool(colour_mask(frames, "line").any())
+        assert bool(colour_mask(frames, "agent").any())
+    # Stacking: the next observation's first frame is the observation's last one.
+    assert torch.equal(batch["next", "observation"][:, :3], batch["observation"][:, 3:])
+    assert set(batch["action"].unique().tolist()) <= set(range(8))
