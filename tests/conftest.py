@@ -1,7 +1,12 @@
 """Independent reference implementations the tests compare the library against."""
 from __future__ import annotations
 
+import os
 from collections import deque
+
+# MuJoCo picks its OpenGL backend when imported: headless EGL, for the camera test (which is
+# skipped where no context can be made).
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import pytest

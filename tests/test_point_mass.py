@@ -240,3 +240,25 @@ def test_a_partial_reset_does_not_rewrite_the_last_step_output():
     kept = nxt.clone()
     env.reset(nxt.clone().set("_reset", torch.tensor([[True], [False]])))
     assert (nxt == kept).all()
+
+
+def test_mujoco_camera_shows_the_same_layout_as_the_rasteriser():
+    env = EgocentricPointMassEnv(**{**SMALL, "num_obstacles": 12}, frame_stack=1, batch_size=(6,), seed=4)
+    td = env.reset()
+    try:
+        camera = env.render_mujoco()
+    except Exception as err:  # no OpenGL context on this machine
+        pytest.skip(f"MuJoCo cannot render here: {err}")
+    ours = td["observation"]
+    assert camera.shape == ours.shape and camera.dtype == torch.uint8
+    for name in ("obstacle", "free", "outside"):
+        a, b = colour_mask(camera, name), colour_mask(ours, name)
+        iou = (a & b).sum() / (a | b).sum().clamp_min(1)
+        assert iou > 0.9, (name, iou)
+    # The agent at the centre in both (the goal line crosses it).
+    rows = torch.arange(32).view(1, 32, 1).expand(6, 32, 32)
+    for image in (camera, ours):
+        agent = colour_mask(image, "agent")
+        assert bool(agent.any(-1).any(-1).all())
+        centre_row = (rows * agent).sum((1, 2)) / agent.sum((1, 2))
+        assert bool(((centre_row - 15.5).abs() < 1.5).all()), centre_row

@@ -15,7 +15,9 @@ from torchrl_simmetric.envs.common import StatefulBatchedEnv
 from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, distance_at
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 
-__all__ = ["EgocentricPointMassEnv", "POINT_MASS_ACTIONS", "PALETTE", "point_mass_xml", "render_egocentric"]
+__all__ = [
+    "EgocentricPointMassEnv", "POINT_MASS_ACTIONS", "PALETTE", "draw_goal_line", "point_mass_xml", "render_egocentric",
+]
 
 #: Acceleration direction of each action, (row axis, column axis): the released code's order.
 POINT_MASS_ACTIONS = ((-1, 0), (0, -1), (0, 1), (1, 0), (1, 1), (-1, -1), (-1, 1), (1, -1))
@@ -32,15 +34,25 @@ PALETTE = {
 _CLASSES = {name: i for i, name in enumerate(PALETTE)}
 
 
+def _rgba(name: str, alpha: float = 1.0) -> str:
+    return " ".join(f"{v / 255:.6f}" for v in PALETTE[name]) + f" {alpha}"
+
+
 def point_mass_xml(
-    grid_size: int, *, agent_radius: float, mass: float, damping: float, gear: float, timestep: float
+    grid_size: int, *, agent_radius: float, mass: float, damping: float, gear: float, timestep: float,
+    view_size: float = 6.0, goal_radius: float = 0.5,
 ) -> str:
     """MJCF of the arena: a planar point mass (two slide joints with damping, one motor each),
     four walls around ``[0, G] x [0, G]`` and one unit box per cell of the grid. A cell's box
     takes part in collisions only while that cell is an obstacle (its ``contype`` /
     ``conaffinity`` are switched at reset), so the model is compiled once and never again.
     The boxes are compiled as colliding: MuJoCo also filters contacts per body with masks it
-    derives at compile time, so a geom compiled with zero masks could never be switched on."""
+    derives at compile time, so a geom compiled with zero masks could never be switched on.
+
+    For MuJoCo's own camera (``renderer="mujoco"``) the model also holds floor planes, a goal
+    disk and an orthographic camera riding on the agent, looking down with the image rows
+    along the row axis, lit by a pure ambient headlight so that the colours are
+    :data:`PALETTE`'s."""
     g = float(grid_size)
     half = g / 2
     walls = [
@@ -48,23 +60,34 @@ def point_mass_xml(
         (-0.5, half, 0.5, half + 1), (g + 0.5, half, 0.5, half + 1),
     ]
     wall_xml = "\n".join(
-        f'    <geom name="wall{i}" type="box" pos="{x} {y} 0" size="{sx} {sy} 0.5" rgba=".35 .35 .35 1"/>'
+        f'    <geom name="wall{i}" type="box" pos="{x} {y} 0" size="{sx} {sy} 0.5" rgba="{_rgba("outside")}"/>'
         for i, (x, y, sx, sy) in enumerate(walls)
     )
     cell_xml = "\n".join(
         f'    <geom name="cell_{r}_{c}" type="box" pos="{r + 0.5} {c + 0.5} 0" size="0.5 0.5 0.5" '
-        f'contype="1" conaffinity="1" rgba=".8 .15 .15 1"/>'
+        f'contype="1" conaffinity="1" rgba="{_rgba("obstacle", 0.0)}"/>'
         for r in range(grid_size) for c in range(grid_size)
     )
     return f"""<mujoco model="egocentric_point_mass">
   <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>
+  <visual>
+    <headlight ambient="1 1 1" diffuse="0 0 0" specular="0 0 0"/>
+    <quality shadowsize="0" offsamples="0"/>
+  </visual>
   <worldbody>
+    <geom name="outside" type="plane" pos="{half} {half} -1" size="{g + 2 * view_size} {g + 2 * view_size} 0.1"
+          contype="0" conaffinity="0" rgba="{_rgba("outside")}"/>
+    <geom name="floor" type="plane" pos="{half} {half} -0.5" size="{half} {half} 0.1"
+          contype="0" conaffinity="0" rgba="{_rgba("free")}"/>
+    <geom name="goal" type="cylinder" pos="0.5 0.5 -0.49" size="{goal_radius} 0.005"
+          contype="0" conaffinity="0" rgba="{_rgba("goal")}"/>
 {wall_xml}
 {cell_xml}
     <body name="agent">
       <joint name="row" type="slide" axis="1 0 0" damping="{damping}"/>
       <joint name="col" type="slide" axis="0 1 0" damping="{damping}"/>
-      <geom name="agent" type="sphere" size="{agent_radius}" mass="{mass}" rgba=".15 .65 .25 1"/>
+      <geom name="agent" type="sphere" size="{agent_radius}" mass="{mass}" rgba="{_rgba("agent")}"/>
+      <camera name="egocentric" pos="0 0 5" xyaxes="0 1 0 -1 0 0" projection="orthographic" fovy="{view_size}"/>
     </body>
   </worldbody>
   <actuator>
@@ -140,17 +163,27 @@ def render_egocentric(
     agent = (offsets.view(-1, 1).square() + offsets.view(1, -1).square() <= agent_radius**2).flatten()
     flat[:, :, agent.nonzero().flatten()] = colours[_CLASSES["agent"]].view(1, 3, 1)
     if goal is not None:
-        towards = goal - position
-        length = towards.norm(dim=-1, keepdim=True)  # [N, 1]
-        unit = towards / length.clamp_min(1e-6)
-        t = torch.arange(0, 2 * s, device=dev, dtype=torch.float32) * (pixel / 2)  # half-pixel steps
-        t = torch.minimum(t, length.clamp(max=view_size))  # points past the end repeat the last one
-        i = ((t * unit[:, :1] + view_size / 2) / pixel).floor().long()
-        j = ((t * unit[:, 1:] + view_size / 2) / pixel).floor().long()
-        on = (i >= 0) & (i < s) & (j >= 0) & (j < s)
-        index = torch.where(on, i * s + j, torch.full_like(i, centre))  # off-image points -> centre
-        flat.scatter_(2, index.unsqueeze(1).expand(n, 3, -1), 0)  # the line is black
+        draw_goal_line(image, position, goal, view_size=view_size)
     return image
+
+
+def draw_goal_line(image: torch.Tensor, position: torch.Tensor, goal: torch.Tensor, *, view_size: float) -> None:
+    """Draw, in place, a one-pixel black line from the centre of egocentric frames
+    (uint8 ``[N, 3, S, S]``) towards ``goal``, as long as the distance to the goal or the window
+    allows (sampled every half pixel)."""
+    n, _, s, _ = image.shape
+    dev, pixel = image.device, view_size / s
+    towards = goal.to(dev, torch.float32) - position.to(dev, torch.float32)
+    length = towards.norm(dim=-1, keepdim=True)  # [N, 1]
+    unit = towards / length.clamp_min(1e-6)
+    t = torch.arange(0, 2 * s, device=dev, dtype=torch.float32) * (pixel / 2)
+    t = torch.minimum(t, length.clamp(max=view_size))  # points past the end repeat the last one
+    i = ((t * unit[:, :1] + view_size / 2) / pixel).floor().long()
+    j = ((t * unit[:, 1:] + view_size / 2) / pixel).floor().long()
+    on = (i >= 0) & (i < s) & (j >= 0) & (j < s)
+    centre = (s // 2) * s + s // 2
+    index = torch.where(on, i * s + j, torch.full_like(i, centre))  # off-image points -> centre
+    image.view(n, 3, s * s).scatter_(2, index.unsqueeze(1).expand(n, 3, -1), 0)  # the line is black
 
 
 class EgocentricPointMassEnv(StatefulBatchedEnv):
@@ -210,6 +243,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         goal_radius: distance to the goal that counts as reaching it (the released code: 0.5).
 
     Keyword Args:
+        renderer: ``"torch"`` (default: the vectorised rasteriser of :func:`render_egocentric`)
+            or ``"mujoco"`` (MuJoCo's offscreen camera, needs OpenGL; see :meth:`render_mujoco`).
         agent_radius, mass, damping, gear, timestep: the physics.
         batch_size: ``()`` or ``(N,)``.
         device: where outputs (and rendering) live; physics always runs on the CPU.
@@ -240,6 +275,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         frame_skip: int = 5,
         goal_radius: float = 0.5,
         *,
+        renderer: str = "torch",
         agent_radius: float = 0.3,
         mass: float = 1.0,
         damping: float = 2.0,
@@ -268,6 +304,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
                 raise ValueError(f"{name} must be > 0, got {value!r}.")
         if grid_size > MAX_GRID_SIZE:
             raise ValueError(f"grid_size must be <= {MAX_GRID_SIZE}, got {grid_size}.")
+        if renderer not in ("torch", "mujoco"):
+            raise ValueError(f'renderer must be "torch" or "mujoco", got {renderer!r}.')
         if agent_radius >= 0.5:
             raise ValueError(
                 f"agent_radius={agent_radius} does not fit through a one-cell gap: use a radius < 0.5."
@@ -278,6 +316,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         self.grid_size, self.num_obstacles, self.min_goal_dist = grid_size, num_obstacles, min_goal_dist
         self.max_steps, self.image_size, self.view_size = max_steps, image_size, float(view_size)
         self.frame_stack, self.frame_skip, self.goal_radius = frame_stack, frame_skip, float(goal_radius)
+        self.renderer = renderer
         self.physics = dict(agent_radius=float(agent_radius), mass=float(mass), damping=float(damping),
                             gear=float(gear), timestep=float(timestep))
         device = torch.device(device) if device is not None else torch.device("cpu")
@@ -299,7 +338,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             "grid_size": self.grid_size, "num_obstacles": self.num_obstacles, "min_goal_dist": self.min_goal_dist,
             "max_steps": self.max_steps, "layout": self.layout_name, "image_size": self.image_size,
             "view_size": self.view_size, "frame_stack": self.frame_stack, "frame_skip": self.frame_skip,
-            "goal_radius": self.goal_radius, **self.physics,
+            "goal_radius": self.goal_radius, "renderer": self.renderer, **self.physics,
         }
 
     @property
@@ -329,11 +368,15 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
 
     def _build_physics(self) -> None:
         n, g = self._num_worlds, self.grid_size
-        base = mujoco.MjModel.from_xml_string(point_mass_xml(g, **self.physics))
+        base = mujoco.MjModel.from_xml_string(
+            point_mass_xml(g, **self.physics, view_size=self.view_size, goal_radius=self.goal_radius)
+        )
         self._models = [base] + [copy.deepcopy(base) for _ in range(n - 1)]
         self._datas = [mujoco.MjData(m) for m in self._models]
         first = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, "cell_0_0")
         self._cell_geoms = slice(first, first + g * g)
+        self._goal_geom = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, "goal")
+        self._camera = None  # a mujoco.Renderer, made on first use (renderer="mujoco")
         self._controls = np.asarray(POINT_MASS_ACTIONS, dtype=np.float64)
         self._obstacles = torch.zeros(n, g, g, dtype=torch.bool)
         self._goal = torch.zeros(n, 2)
@@ -371,6 +414,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
                 model, data = self._models[i], self._datas[i]
                 model.geom_contype[self._cell_geoms] = flags[j]
                 model.geom_conaffinity[self._cell_geoms] = flags[j]
+                model.geom_rgba[self._cell_geoms, 3] = flags[j]  # only obstacles are visible
+                model.geom_pos[self._goal_geom, :2] = self._goal[i].numpy()
                 mujoco.mj_resetData(model, data)
                 data.qpos[:] = start[j].numpy() + 0.5
                 mujoco.mj_forward(model, data)
@@ -385,12 +430,34 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
 
     def _render(self, idx: torch.Tensor | None = None) -> torch.Tensor:
         idx = torch.arange(self._num_worlds) if idx is None else idx
+        if self.renderer == "mujoco":
+            return self.render_mujoco(idx)
         position = torch.from_numpy(self._qpos[idx.numpy()]).float().to(self.device)
         return render_egocentric(
             self._obstacles[idx].to(self.device), position, self._goal[idx].to(self.device),
             image_size=self.image_size, view_size=self.view_size, goal_radius=self.goal_radius,
             agent_radius=self.physics["agent_radius"],
         )
+
+    def render_mujoco(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """Frames of arenas ``idx`` from MuJoCo's own orthographic camera on the agent (an
+        OpenGL context is needed: ``MUJOCO_GL=egl`` on a headless machine), with the goal line
+        drawn over them as :func:`render_egocentric` draws it: uint8 ``[n, 3, S, S]``. Slow on a
+        CPU (software OpenGL); the torch rasteriser is the default."""
+        idx = torch.arange(self._num_worlds) if idx is None else idx
+        if self._camera is None:
+            self._camera_model = copy.deepcopy(self._models[0])
+            self._camera = mujoco.Renderer(self._camera_model, self.image_size, self.image_size)
+        frames = []
+        for i in idx.tolist():
+            self._camera_model.geom_rgba[:] = self._models[i].geom_rgba
+            self._camera_model.geom_pos[:] = self._models[i].geom_pos
+            self._camera.update_scene(self._datas[i], camera="egocentric")
+            frames.append(torch.from_numpy(self._camera.render().copy()).permute(2, 0, 1))
+        image = torch.stack(frames).to(self.device)
+        position = torch.from_numpy(self._qpos[idx.numpy()]).float().to(self.device)
+        draw_goal_line(image, position, self._goal[idx].to(self.device), view_size=self.view_size)
+        return image
 
     def _output(self, **entries) -> TensorDictBase:
         dev, shape = self.device, self.batch_size

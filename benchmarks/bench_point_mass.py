@@ -1,0 +1,95 @@
+"""Egocentric Point Mass throughput, side by side in one run:
+
+- the bare MuJoCo rate of the env's own model: a Python loop of ``mj_step(nstep=frame_skip)``
+  over ``batch`` MjData (the floor any Python-driven batch of MuJoCo sims pays);
+- the torch rasteriser alone (frames/s);
+- the env: env steps/s through TorchRL's ``step_and_maybe_reset`` (physics + rendering +
+  partial resets), random actions (target: >= 10,000 at batch 64);
+- collection: transitions/s of ``collect_dataset`` and bytes per stored transition
+  (targets: 1,000,000 in <= 5 minutes, <= 64 bytes).
+
+    python benchmarks/bench_point_mass.py [--batch 64] [--steps 300] [--collect 200000] [--collect-envs 256]
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import mujoco
+import torch
+
+from torchrl_simmetric.data import collect_dataset, load_dataset_meta
+from torchrl_simmetric.envs import EgocentricPointMassEnv, render_egocentric
+
+
+def bare_mujoco(env: EgocentricPointMassEnv, steps: int) -> float:
+    models, datas = env._models, env._datas
+    controls = env._controls
+    for i, data in enumerate(datas):
+        data.ctrl[:] = controls[i % len(controls)]
+    started = time.perf_counter()
+    for _ in range(steps):
+        for model, data in zip(models, datas):
+            mujoco.mj_step(model, data, env.frame_skip)
+    return steps * len(datas) / (time.perf_counter() - started)
+
+
+def rasteriser(env: EgocentricPointMassEnv, repeats: int) -> float:
+    n = env.batch_size[0]
+    g = torch.Generator().manual_seed(0)
+    obstacles = torch.rand(n, env.grid_size, env.grid_size, generator=g) < 0.1
+    position = torch.rand(n, 2, generator=g) * env.grid_size
+    goal = torch.rand(n, 2, generator=g) * env.grid_size
+    kwargs = dict(image_size=env.image_size, view_size=env.view_size)
+    render_egocentric(obstacles, position, goal, **kwargs)
+    started = time.perf_counter()
+    for _ in range(repeats):
+        render_egocentric(obstacles, position, goal, **kwargs)
+    return repeats * n / (time.perf_counter() - started)
+
+
+def env_steps(env: EgocentricPointMassEnv, steps: int) -> float:
+    td = env.reset()
+    g = torch.Generator().manual_seed(0)
+    actions = torch.randint(0, env.NUM_ACTIONS, (steps, *env.batch_size), generator=g)
+    started = time.perf_counter()
+    for t in range(steps):
+        td.set("action", actions[t])
+        _, td = env.step_and_maybe_reset(td)
+    return steps * env.batch_size.numel() / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--collect", type=int, default=200_000, help="transitions to collect (0: skip)")
+    parser.add_argument("--collect-envs", type=int, default=256)
+    args = parser.parse_args()
+    env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
+    env.reset()
+    print(f"torch {torch.__version__}, mujoco {mujoco.__version__}, {torch.get_num_threads()} threads, "
+          f"batch {args.batch}, {env.grid_size}x{env.grid_size} arena, {env.image_size}px, "
+          f"frame_stack {env.frame_stack}, frame_skip {env.frame_skip}")
+    print(f"bare MuJoCo loop (mj_step x{env.frame_skip} per env step) : {bare_mujoco(env, args.steps):>10,.0f} env steps/s")
+    print(f"torch rasteriser                              : {rasteriser(env, args.steps // 3 or 1):>10,.0f} frames/s")
+    env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
+    print(f"env, physics + rendering + resets             : {env_steps(env, args.steps):>10,.0f} env steps/s  (target >= 10,000)")
+    if args.collect:
+        with tempfile.TemporaryDirectory() as tmp:
+            started = time.perf_counter()
+            out = collect_dataset(
+                f"{tmp}/pm", env_name="point_mass", num_transitions=args.collect, epsilon=0.2,
+                num_envs=args.collect_envs, frames_per_batch=args.collect_envs * 32, progress=False,
+            )
+            seconds = time.perf_counter() - started
+            meta = load_dataset_meta(out)
+        rate = args.collect / seconds
+        print(f"collection ({args.collect_envs} envs, eps 0.2)                : {rate:>10,.0f} transitions/s "
+              f"-> 1,000,000 in {1e6 / rate / 60:.1f} min (target <= 5)")
+        print(f"bytes per stored transition                   : {meta['bytes_on_disk'] / args.collect:>10.1f}  (target <= 64)")
+
+
+if __name__ == "__main__":
+    main()
