@@ -3,16 +3,12 @@
 defaults:
   - _self_
   - env: nav2d
+  - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
   - preset: default
 
 init: none                # none | single_step (psi) | multi_step (phi): the Q-network's encoder
 encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=none)
 finetune: true            # whether the encoder trains with the Q head
-encoder:                  # the architecture for init=none (a pretrained encoder brings its own)
-  latent_dim: 128
-  hidden_channels: [64, 64, 64, 96, 96]
-  kernel_sizes: [1, 1, 1, 3, 3, 3]
-  pool_after: [1, 1, 1, 2, 2, 1]
 
 total_steps: 100_000      # env steps
 collector:

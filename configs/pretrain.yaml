@@ -4,6 +4,7 @@
 defaults:
   - _self_
   - env: nav2d
+  - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
   - preset: default
 
 dataset: null               # a folder from recipes/collect.py; null: collect one into out_dir/dataset
@@ -13,11 +14,6 @@ epsilon: ${env.dataset_epsilon}
 num_envs: 1024
 frames_per_batch: 32_768
 
-encoder:                    # CoordConv encoder, shared layout for psi and phi (app. A.2)
-  latent_dim: 128           # paper: 128 for Nav2D (the released code's encoder gave 96)
-  hidden_channels: [64, 64, 64, 96, 96]
-  kernel_sizes: [1, 1, 1, 3, 3, 3]
-  pool_after: [1, 1, 1, 2, 2, 1]
 
 batch_size: 128             # paper: 128
 single_step:                # psi + inverse model ID, eq. 5

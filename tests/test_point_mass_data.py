@@ -61,3 +61,23 @@ def test_collect_recipe_and_load_dataset(tmp_path):
     # Stacking: the next observation's first frame is the observation's last one.
     assert torch.equal(batch["next", "observation"][:, :3], batch["observation"][:, 3:])
     assert set(batch["action"].unique().tolist()) <= set(range(8))
+
+
+def test_pretraining_runs_on_the_point_mass(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_simmetric import load_encoder
+    from torchrl_simmetric.pretrain import run_pretraining
+
+    overrides = ["env=point_mass", *(f"env.{k}={v}" for k, v in SMALL.items()), "num_transitions=1500",
+                 "num_envs=16", "frames_per_batch=256", "batch_size=16", "single_step.steps=6",
+                 "multi_step.steps=6", "encoder.latent_dim=24", "encoder.hidden_channels=[8,8,8,8,8,8]",
+                 "log_every=3", "checkpoint_every=3", "progress=false", f"out_dir={tmp_path / 'run'}"]
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("pretrain", overrides=overrides)
+    assert len(cfg.encoder.kernel_sizes) == 7  # the point mass's deeper encoder (paper A.2)
+    summary = run_pretraining(cfg)
+    assert summary["env"]["name"] == "point_mass"
+    phi = load_encoder(tmp_path / "run", "multi_step")
+    frames = load_dataset(tmp_path / "run" / "dataset", batch_size=4).sample()["observation"]
+    assert phi(frames).shape == (4, 24)

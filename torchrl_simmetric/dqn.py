@@ -304,6 +304,11 @@ def run_dqn_her(cfg) -> dict:
     if cfg.buffer.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
     autocast_context(torch.device("cpu"), cfg.autocast)  # an unknown name fails here
+    if cfg.env.name != "nav2d":
+        raise ValueError(
+            f"recipes/dqn_her.py runs on env=nav2d only so far; env={cfg.env.name} has no hindsight "
+            "replay buffer yet (see CHANGELOG.md)."
+        )
     device = resolve_device(cfg.device)
     env_kwargs = kwargs_of(cfg.env)
     probe = Nav2DEnv(**env_kwargs, seed=0)

@@ -16,6 +16,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_simmetric.analysis.curves import aggregate, load_histories, plot_figure2, results_table, summarise
+from torchrl_simmetric.config import env_kwargs
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
 
 __all__ = ["run_reproduce"]
@@ -24,7 +25,8 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 
 def _env_overrides(cfg: DictConfig) -> list[str]:
-    return [f"env.{k}={v}" for k, v in OmegaConf.to_container(cfg.env, resolve=True).items() if k != "name"]
+    """The env group and its constructor arguments, as overrides for the recipes."""
+    return [f"env={cfg.env.name}", *(f"env.{k}={v}" for k, v in env_kwargs(cfg.env).items())]
 
 
 def _run(cmd: list[str], threads: int | None = None) -> None:

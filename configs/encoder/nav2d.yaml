@@ -1,0 +1,6 @@
+# CoordConv encoder for Nav2D's 3 x 20 x 20 images (paper app. A.2: 6 conv layers, latent 128),
+# shared by psi, phi and the DQN's Q-network. Chosen with env=nav2d.
+latent_dim: 128           # paper: 128 (the released code's encoder gave 96)
+hidden_channels: [64, 64, 64, 96, 96]
+kernel_sizes: [1, 1, 1, 3, 3, 3]
+pool_after: [1, 1, 1, 2, 2, 1]
