@@ -72,7 +72,7 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     overrides = ["env=point_mass", *(f"env.{k}={v}" for k, v in SMALL.items()), "num_transitions=1500",
                  "num_envs=16", "frames_per_batch=256", "batch_size=16", "single_step.steps=6",
                  "multi_step.steps=6", "encoder.latent_dim=24", "encoder.hidden_channels=[8,8,8,8,8,8]",
-                 "log_every=3", "checkpoint_every=3", "progress=false", f"out_dir={tmp_path / 'run'}"]
+                 "log_every=3", "checkpoint_every=3", "progress=false", "analysis.num_states=3", f"out_dir={tmp_path / 'run'}"]
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("pretrain", overrides=overrides)
     assert len(cfg.encoder.kernel_sizes) == 7  # the point mass's deeper encoder (paper A.2)
@@ -81,3 +81,5 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     phi = load_encoder(tmp_path / "run", "multi_step")
     frames = load_dataset(tmp_path / "run" / "dataset", batch_size=4).sample()["observation"]
     assert phi(frames).shape == (4, 24)
+    assert (tmp_path / "run" / "figure5.png").exists()  # Fig. 5, drawn at the end of the run
+    assert set(summary["analysis"]["towards_share"]) == {"single_step", "multi_step"}

@@ -178,9 +178,7 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     save_encoder(phi, run_dir / "multi_step_encoder.pt", kind="multi_step", env=env_record)
 
     # 4. What the representations attend to (paper Sec. 5.4).
-    if cfg.analysis.enabled and env_record["name"] != "nav2d":
-        print(f"analysis: the attention figures are drawn for nav2d runs only; skipped for {env_record['name']}.")
-    elif cfg.analysis.enabled:
+    if cfg.analysis.enabled:
         from torchrl_simmetric.analysis.report import analyse_run
 
         summary["analysis"] = analyse_run(run_dir, cfg.analysis, device=device, progress=True)

@@ -1,14 +1,19 @@
-"""Analysis: obstacle attention (Fig. 3), the corridor t-SNE (Fig. 4), and exact metrics on
-tabular MDPs (an oracle for the losses)."""
+"""Analysis: obstacle attention (Fig. 3), the corridor t-SNE (Fig. 4), attention by direction
+of motion in the point mass (Fig. 5), and exact metrics on tabular MDPs (an oracle for the
+losses)."""
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, obstacle_attention
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states
 from torchrl_simmetric.analysis.exact_metric import exact_recursive_metric
+from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, towards_share
 
 __all__ = [
     "attention_by_distance",
+    "attention_by_motion",
     "corridor_distances",
     "corridor_states",
+    "egocentric_attention",
     "encode",
     "exact_recursive_metric",
     "obstacle_attention",
+    "towards_share",
 ]

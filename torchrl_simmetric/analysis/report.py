@@ -1,5 +1,6 @@
 """Figures and numbers for a pretraining run (paper Sec. 5.4): obstacle attention (Fig. 3) and
-the corridor t-SNE (Fig. 4). Also a command line::
+the corridor t-SNE (Fig. 4) for Nav2D, attention by direction of motion (Fig. 5) for the point
+mass. Also a command line::
 
     python -m torchrl_simmetric.analysis RUN_DIR [--num-states 64] [--tsne-states 600]
 """
@@ -23,7 +24,7 @@ from torchrl_simmetric.envs import Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
 from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
 
-__all__ = ["analyse_run", "attention_table", "main"]
+__all__ = ["analyse_point_mass_run", "analyse_run", "attention_table", "main"]
 
 NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
 DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123}
@@ -113,6 +114,8 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     if cfg is not None:
         opts.update({k: v for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items() if k in DEFAULTS})
     encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
+    if encoders["multi_step"].env["name"] == "point_mass":
+        return analyse_point_mass_run(run_dir, encoders, opts, progress=progress)
     env_kwargs = dict(encoders["multi_step"].env["kwargs"])
     env_kwargs["layout"] = "random"
     size = int(env_kwargs["grid_size"])
@@ -161,6 +164,39 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     return result
 
 
+def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progress: bool = True) -> dict:
+    """Fig. 5 for a point-mass run: ``figure5.png`` (egocentric obstacle attention of psi and
+    phi by the agent's direction of motion) and, in ``analysis.json``, the share of attention
+    in the half-plane the agent moves towards. States: ``num_states`` arenas after 20 steps of
+    the epsilon-greedy expert (epsilon 0.2), so that the agents are moving."""
+    from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, plot_figure5, towards_share
+    from torchrl_simmetric.data import make_expert_policy
+    from torchrl_simmetric.envs import EgocentricPointMassEnv
+
+    kwargs = dict(encoders["multi_step"].env["kwargs"])
+    env = EgocentricPointMassEnv(**kwargs, batch_size=(int(opts["num_states"]),), seed=int(opts["seed"]))
+    torch.manual_seed(int(opts["seed"]))
+    policy = make_expert_policy(env, 0.2)
+    td = env.reset()
+    for _ in range(20):
+        td = env.step(policy(td))["next"]
+    maps, shares = {}, {}
+    for kind, enc in encoders.items():
+        attention = egocentric_attention(
+            enc, td["layout"], td["frame_positions"], view_size=env.view_size, image_size=env.image_size,
+            agent_radius=env.physics["agent_radius"],
+        )
+        maps[NAMES[kind]] = attention_by_motion(attention, td["velocity"])
+        shares[kind] = towards_share(attention, td["velocity"])
+    plot_figure5(maps, run_dir / "figure5.png", title="obstacle attention by direction of motion")
+    result = {"towards_share": shares, "num_states": int(opts["num_states"])}
+    if progress:
+        for kind, share in shares.items():
+            print(f"{NAMES[kind]}: share of obstacle attention ahead of the motion = {share:.3f} (0.5: none)")
+    atomic_write_json(run_dir / "analysis.json", result)
+    return result
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Obstacle attention and corridor t-SNE of a pretraining run.")
     parser.add_argument("run_dir", help="out_dir of recipes/pretrain.py")
@@ -169,4 +205,4 @@ def main(argv=None) -> None:
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
     analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states}, device=args.device)
-    print(f"wrote attention.png, attention_by_distance.png, corridor_tsne.png and analysis.json to {args.run_dir}")
+    print(f"wrote the figures and analysis.json to {args.run_dir}")
