@@ -83,3 +83,54 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     assert phi(frames).shape == (4, 24)
     assert (tmp_path / "run" / "figure5.png").exists()  # Fig. 5, drawn at the end of the run
     assert set(summary["analysis"]["towards_share"]) == {"single_step", "multi_step"}
+
+
+def test_hindsight_replay_on_the_point_mass_relabels_goal_reward_termination_and_image():
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage
+
+    from torchrl_simmetric.data import GoalReplayBuffer, make_expert_policy
+
+    env = EgocentricPointMassEnv(**SMALL, batch_size=(4,), seed=0)
+    collector = Collector(env, make_expert_policy(env, 0.3), frames_per_batch=4 * 40, total_frames=4 * 40 * 3,
+                          auto_register_policy_transforms=False)
+    rb = GoalReplayBuffer(LazyTensorStorage(5000), env_name="point_mass", env_kwargs=env.constructor_kwargs,
+                          strategy="final", her_ratio=1.0)
+    for batch in collector:
+        rb.extend_episodes(batch)
+    collector.shutdown()
+    assert len(rb) > 0
+    torch.manual_seed(0)
+    sample = rb.sample(256)
+    distance = (sample["next", "achieved_goal"] - sample["desired_goal"]).norm(dim=-1)
+    # Terminated (and the reward) follow the relabelled goal, within the radius.
+    assert torch.equal(sample["next", "terminated"].squeeze(-1), distance <= env.goal_radius + 1e-3)
+    assert torch.equal(sample["next", "reward"].squeeze(-1), sample["next", "terminated"].squeeze(-1).float() - 1)
+    assert bool(sample["next", "terminated"].any())
+    # The image shows the relabelled goal: the goal line points at it.
+    frame = sample["observation"][:, 3:]
+    black = colour_mask(frame, "line")
+    s = frame.shape[-1]
+    for k in range(0, 256, 16):
+        towards = sample["desired_goal"][k] - sample["achieved_goal"][k]
+        i, j = black[k].nonzero(as_tuple=True)
+        offsets = torch.stack((i.float() + 0.5 - s / 2, j.float() + 0.5 - s / 2), -1)
+        far = offsets.norm(dim=-1) > 3
+        if towards.norm() > 0.5 and bool(far.any()):
+            cos = torch.nn.functional.cosine_similarity(offsets[far], towards.expand(int(far.sum()), 2), dim=-1)
+            assert bool((cos > 0.9).all())
+
+
+def test_dqn_recipe_runs_on_the_point_mass(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_simmetric.dqn import run_dqn_her
+
+    overrides = ["env=point_mass", *(f"env.{k}={v}" for k, v in SMALL.items()), "encoder.latent_dim=16",
+                 "encoder.hidden_channels=[8,8,8,8,8,8]", "total_steps=80", "warmup_steps=40", "eval.every=40",
+                 "eval.episodes=2", "collector.num_envs=2", "collector.steps_per_batch=4", "progress=false",
+                 f"out_dir={tmp_path / 'dqn'}"]
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("dqn_her", overrides=overrides)
+    summary = run_dqn_her(cfg)
+    assert summary["env_steps"] >= 80 and 0.0 <= summary["eval_success_rate"] <= 1.0

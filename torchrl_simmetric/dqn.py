@@ -16,11 +16,12 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage
+from torchrl.envs import EnvBase
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 
+from torchrl_simmetric.data.dataset import CODECS
 from torchrl_simmetric.data.her import GoalReplayBuffer
-from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.modules import mlp
 from torchrl_simmetric.training import autocast_context
 from torchrl_simmetric.utils import atomic_save
@@ -49,7 +50,7 @@ class QNetwork(nn.Module):
         return self.head(latent.float())
 
 
-def make_q_actor(env: Nav2DEnv, encoder: nn.Module, hidden: int = 256, autocast: str | None = None) -> QValueActor:
+def make_q_actor(env: EnvBase, encoder: nn.Module, hidden: int = 256, autocast: str | None = None) -> QValueActor:
     """A TorchRL :class:`~torchrl.modules.QValueActor` (greedy action, action values)."""
     return QValueActor(
         QNetwork(encoder, env.NUM_ACTIONS, hidden, autocast=autocast), in_keys=["observation"],
@@ -58,7 +59,7 @@ def make_q_actor(env: Nav2DEnv, encoder: nn.Module, hidden: int = 256, autocast:
 
 
 @torch.no_grad()
-def greedy_success_rate(actor: QValueActor, env: Nav2DEnv, seed: int) -> float:
+def greedy_success_rate(actor: QValueActor, env: EnvBase, seed: int) -> float:
     """Share of the env's worlds whose first episode, played greedily, reaches the goal.
     The env is reseeded, so the same worlds are evaluated every time."""
     env.set_seed(seed)
@@ -102,6 +103,7 @@ def train_dqn_her(
     encoder: nn.Module,
     *,
     env_kwargs: dict,
+    env_name: str = "nav2d",
     total_steps: int,
     num_envs: int = 1,
     steps_per_batch: int = 1,
@@ -127,7 +129,8 @@ def train_dqn_her(
     checkpoint_path: str | os.PathLike | None = None,
     resume: bool = False,
 ) -> dict:
-    """Train double DQN with HER on Nav2D; returns the training history and final figures.
+    """Train double DQN with HER on Nav2D or the point mass (``env_name``); returns the training
+    history and final figures.
 
     With ``checkpoint_path``, the whole learning state (Q-network and its target, optimiser,
     epsilon, the replay buffer's episodes, counters, history, RNG) is saved atomically at every
@@ -152,13 +155,14 @@ def train_dqn_her(
     start = 0 if state is None else int(state["steps"])
     # A resumed run draws new episodes: reseed the env stream from the step count.
     env_seed = seed if start == 0 else seed + 1_000_000 + start
-    env = Nav2DEnv(**env_kwargs, batch_size=(num_envs,), seed=env_seed, device=device)
-    eval_env = Nav2DEnv(**env_kwargs, batch_size=(eval_episodes,), seed=seed + 10_000, device=device)
+    codec = CODECS[env_name](env_kwargs)
+    env = codec.make_env(batch_size=(num_envs,), seed=env_seed, device=device)
+    eval_env = codec.make_env(batch_size=(eval_episodes,), seed=seed + 10_000, device=device)
     actor = make_q_actor(env, encoder, autocast=autocast).to(device)
     exploration = EGreedyModule(env.action_spec, eps_init=eps_init, eps_end=eps_end, annealing_num_steps=eps_steps)
     policy = TensorDictSequential(actor, exploration)
     rb = GoalReplayBuffer(
-        LazyTensorStorage(capacity), grid_size=env.grid_size, strategy=strategy,
+        LazyTensorStorage(capacity), env_name=env_name, env_kwargs=env.constructor_kwargs, strategy=strategy,
         her_ratio=her_ratio, batch_size=batch_size, device=device,
     )
     loss = DQNLoss(
@@ -304,14 +308,9 @@ def run_dqn_her(cfg) -> dict:
     if cfg.buffer.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
     autocast_context(torch.device("cpu"), cfg.autocast)  # an unknown name fails here
-    if cfg.env.name != "nav2d":
-        raise ValueError(
-            f"recipes/dqn_her.py runs on env=nav2d only so far; env={cfg.env.name} has no hindsight "
-            "replay buffer yet (see CHANGELOG.md)."
-        )
     device = resolve_device(cfg.device)
     env_kwargs = kwargs_of(cfg.env)
-    probe = Nav2DEnv(**env_kwargs, seed=0)
+    probe = CODECS[cfg.env.name](env_kwargs).make_env(seed=0)
     observation_shape = tuple(probe.observation_spec["observation"].shape[-3:])
     if cfg.init == "none":
         encoder = CoordConvEncoder(
@@ -352,7 +351,7 @@ def run_dqn_her(cfg) -> dict:
 
     # 2. Train.
     out = train_dqn_her(
-        encoder, env_kwargs=env_kwargs, total_steps=int(cfg.total_steps), num_envs=int(cfg.collector.num_envs),
+        encoder, env_kwargs=env_kwargs, env_name=cfg.env.name, total_steps=int(cfg.total_steps), num_envs=int(cfg.collector.num_envs),
         steps_per_batch=int(cfg.collector.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
         batch_size=int(cfg.batch_size), autocast=cfg.autocast, lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
         eps_init=float(cfg.exploration.eps_init), eps_end=float(cfg.exploration.eps_end),

@@ -24,6 +24,7 @@ from torchrl.data import HERReplayBuffer
 from torchrl.data.replay_buffers.her import HindsightStrategy
 
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec, Nav2DDecoder
+from torchrl_simmetric.data.point_mass_codec import POSITION_SCALE, PointMassCodec
 
 __all__ = ["GoalReplayBuffer", "goal_reached", "sparse_goal_reward", "HER_STRATEGIES"]
 
@@ -31,7 +32,7 @@ HER_STRATEGIES = tuple(s.value for s in HindsightStrategy)
 
 
 def goal_reached(tensordict: TensorDictBase) -> torch.Tensor:
-    """bool ``[*B, 1]``: the transition ends on its desired goal (cells compared exactly)."""
+    """bool ``[*B, 1]``: the transition ends on its desired goal (Nav2D: cells compared exactly)."""
     reached = tensordict.get(("next", "achieved_goal")) == tensordict.get("desired_goal")
     return reached.all(-1, keepdim=True)
 
@@ -39,6 +40,22 @@ def goal_reached(tensordict: TensorDictBase) -> torch.Tensor:
 def sparse_goal_reward(tensordict: TensorDictBase) -> torch.Tensor:
     """The Nav2D reward: 0 on reaching the goal, -1 otherwise (float32 ``[*B, 1]``)."""
     return goal_reached(tensordict).to(torch.float32) - 1.0
+
+
+class WithinRadius:
+    """Goal test of the point mass on its stored records (positions in fixed point): the next
+    position within ``radius`` of the desired goal. Called on a tensordict, returns bool
+    ``[*B, 1]``; :meth:`reward` is the matching sparse reward."""
+
+    def __init__(self, radius: float):
+        self.radius = float(radius)
+
+    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
+        gap = tensordict.get(("next", "achieved_goal")).float() - tensordict.get("desired_goal").float()
+        return gap.norm(dim=-1, keepdim=True) <= self.radius * POSITION_SCALE
+
+    def reward(self, tensordict: TensorDictBase) -> torch.Tensor:
+        return self(tensordict).to(torch.float32) - 1.0
 
 
 class GoalReplayBuffer(HERReplayBuffer):
@@ -51,14 +68,17 @@ class GoalReplayBuffer(HERReplayBuffer):
     reward, ``terminated`` and ``done`` for every sampled transition, and renders the
     observations with the goal they now carry.
 
-    Records are stored compactly (cells, flags and each transition's obstacle map, about 420
-    bytes for a 20x20 grid instead of 9.6 KB of float images).
+    Records are stored compactly (the dataset codec's record plus each transition's obstacle
+    map: about 420 bytes for a 20x20 Nav2D grid instead of 9.6 KB of float images).
 
     Args:
         storage: a TorchRL 1-D storage, e.g. ``LazyTensorStorage(1_000_000)``.
 
     Keyword Args:
-        grid_size: of the Nav2D env whose transitions are stored.
+        grid_size: of the Nav2D env whose transitions are stored (``env_kwargs`` instead for
+            other envs).
+        env_name: ``"nav2d"`` (default) or ``"point_mass"``.
+        env_kwargs: the env's constructor arguments (the point mass's rendering and goal radius).
         strategy: ``"future"`` (default), ``"final"``, ``"episode"`` or ``"random"``.
         her_ratio: share of each batch that is relabelled (default 0.8).
         batch_size: default sample size.
@@ -70,20 +90,34 @@ class GoalReplayBuffer(HERReplayBuffer):
         self,
         storage,
         *,
-        grid_size: int,
+        grid_size: int | None = None,
+        env_name: str = "nav2d",
+        env_kwargs: dict | None = None,
         strategy: str = "future",
         her_ratio: float = 0.8,
         batch_size: int | None = None,
         device: str | torch.device | None = None,
-        reward_fn=sparse_goal_reward,
+        reward_fn=None,
     ):
         if str(strategy) not in HER_STRATEGIES:
             raise ValueError(
                 f"unknown HER strategy {strategy!r}: choose one of {list(HER_STRATEGIES)} "
                 "(the paper's code relabels with the episode's final position: 'final')."
             )
+        env_kwargs = dict(env_kwargs or {})
+        if env_name == "nav2d":
+            if grid_size is not None:
+                env_kwargs["grid_size"] = grid_size
+            self.codec = Nav2DCodec(env_kwargs)
+            self.goal_fn, default_reward = goal_reached, sparse_goal_reward
+        elif env_name == "point_mass":
+            self.codec = PointMassCodec(env_kwargs)
+            within = WithinRadius(self.codec.render_kwargs["goal_radius"])
+            self.goal_fn, default_reward = within, within.reward
+        else:
+            raise ValueError(f"GoalReplayBuffer supports env_name nav2d or point_mass, got {env_name!r}.")
         super().__init__(
-            reward_fn=reward_fn,
+            reward_fn=reward_fn if reward_fn is not None else default_reward,
             her_ratio=her_ratio,
             strategy=strategy,
             achieved_goal_key=("next", "achieved_goal"),
@@ -92,8 +126,12 @@ class GoalReplayBuffer(HERReplayBuffer):
         )
         # Not a buffer transform: TorchRL applies those before the relabelling, and the image
         # must show the relabelled goal.
-        self.decoder = Nav2DDecoder(None, show_goal=True, device=device)
-        self.codec = Nav2DCodec({"grid_size": grid_size})
+        if env_name == "nav2d":
+            self.decoder = Nav2DDecoder(None, show_goal=True, device=device)
+        else:
+            self.decoder = self.codec.decoder(None, device=device)
+            self.decoder.show_goal = True
+        self.env_name = env_name
         self._pending: dict[int, list[TensorDictBase]] = {}
 
     def extend_episodes(self, batch: TensorDictBase) -> int:
@@ -127,7 +165,10 @@ class GoalReplayBuffer(HERReplayBuffer):
         if episode is None:
             episode = torch.zeros(flat.shape, dtype=torch.int64)
         record = self.codec.transition_record(flat, episode)
-        record.set("obstacles", flat.get("observation")[..., 0, :, :] > 0)
+        if self.env_name == "nav2d":
+            record.set("obstacles", flat.get("observation")[..., 0, :, :] > 0)
+        else:
+            record.set("obstacles", flat.get("layout"))
         return record.reshape(batch.shape)
 
     def state_dict(self) -> dict:
@@ -155,7 +196,7 @@ class GoalReplayBuffer(HERReplayBuffer):
         data, info = super()._sample(batch_size)
         # TorchRL recomputed the reward of the relabelled rows; the episode end follows the
         # goal too: a transition that reaches its (new) goal must stop bootstrapping.
-        reached = goal_reached(data)
+        reached = self.goal_fn(data)
         with data.unlock_():
             data.set_(("next", "terminated"), reached)
             data.set_(("next", "done"), reached | data.get(("next", "truncated")))

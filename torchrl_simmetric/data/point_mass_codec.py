@@ -70,8 +70,10 @@ class PointMassCodec:
             batch_size=frames.batch_size,
         )
 
-    def decoder(self, episodes: TensorDictBase, device: torch.device | str | None = None) -> "PointMassDecoder":
-        return PointMassDecoder(episodes.get("obstacles"), device=device, **self.render_kwargs)
+    def decoder(self, episodes: TensorDictBase | None, device: torch.device | str | None = None) -> "PointMassDecoder":
+        """The decoding transform; ``episodes=None`` when each record carries its ``"obstacles"``."""
+        obstacles = None if episodes is None else episodes.get("obstacles")
+        return PointMassDecoder(obstacles, device=device, **self.render_kwargs)
 
 
 class PointMassDecoder(Transform):
@@ -85,7 +87,8 @@ class PointMassDecoder(Transform):
 
     Args:
         obstacles: bool ``[E, G, G]`` obstacle cells of every episode (memory-mapped, indexed
-            by the records' ``"episode"``).
+            by the records' ``"episode"``), or None when every record carries its own
+            ``"obstacles"`` (the hindsight replay buffer).
 
     Keyword Args:
         show_goal: draw the goal disk and line from ``"desired_goal"``.
@@ -93,7 +96,7 @@ class PointMassDecoder(Transform):
         image_size, view_size, goal_radius, agent_radius: as the env that collected the data.
     """
 
-    def __init__(self, obstacles: torch.Tensor, *, show_goal: bool = False, device=None, **render_kwargs):
+    def __init__(self, obstacles: torch.Tensor | None, *, show_goal: bool = False, device=None, **render_kwargs):
         super().__init__()
         self.obstacles = obstacles
         self.show_goal = show_goal
@@ -114,7 +117,10 @@ class PointMassDecoder(Transform):
         episode = tensordict.get("episode").long()
         shape = episode.shape
         flat = tensordict.reshape(-1)
-        obstacles = self.obstacles[episode.reshape(-1)].to(dev)
+        if self.obstacles is None:
+            obstacles = flat.get("obstacles").to(dev)
+        else:
+            obstacles = self.obstacles[episode.reshape(-1)].to(dev)
         positions = _from_fixed(flat.get("frame_positions").to(dev))  # [B, k, 2]
         nxt_position = _from_fixed(flat.get(("next", "achieved_goal")).to(dev))
         nxt_positions = torch.cat((positions[:, 1:], nxt_position.unsqueeze(1)), 1)
