@@ -66,7 +66,7 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)
     curves = aggregate(runs, "success_rate")
-    plot_figure2(curves, root / "figure2.png", title=f"Nav2D ({preset} preset)")
+    plot_figure2(curves, root / "figure2.png", title=f"{cfg.env.name} ({preset} preset)")
     table = summarise(curves)
     markdown = results_table(table)
     atomic_write_text(root / "results.md", markdown + "\n")

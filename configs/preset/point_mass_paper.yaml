@@ -1,0 +1,23 @@
+# @package _global_
+# The point mass at the paper's settings (appendix A), for a GPU: 1,000,000 transitions
+# (epsilon 0.2), 500,000 steps per encoder with the paper's unnormalised base distance, and
+# DQN+HER with one env, batch 32, one update per step.
+#   python recipes/reproduce.py preset=point_mass_paper device=cuda
+defaults:
+  - override /env: point_mass
+num_transitions: 1_000_000
+num_envs: 256
+single_step:
+  steps: 500_000
+multi_step:
+  steps: 500_000
+  base_scale: none
+checkpoint_every: 10_000
+log_every: 500
+total_steps: 500_000      # DQN env steps per run
+collector:
+  num_envs: 1
+  steps_per_batch: 1
+eval:
+  every: 10_000
+  episodes: 100
