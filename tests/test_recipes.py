@@ -56,3 +56,24 @@ def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     assert runs == ["multi_step_0", "multi_step_1", "none_0", "none_1", "single_step_0", "single_step_1"]
     results = json.loads((out / "results.json").read_text())
     assert set(results) == {"multi_step", "single_step", "none"} and results["none"]["seeds"] == 2
+
+
+def test_reproduce_runs_on_the_point_mass(tmp_path):
+    out = tmp_path / "rep_pm"
+    pretrain = ["num_transitions=1200", "num_envs=16", "frames_per_batch=256", "single_step.steps=4",
+                "multi_step.steps=4", "batch_size=16", "encoder.latent_dim=16",
+                "encoder.hidden_channels=[8,8,8,8,8,8]", "analysis.num_states=2"]
+    dqn = ["total_steps=48", "warmup_steps=24", "eval.every=24", "eval.episodes=2", "collector.num_envs=2",
+           "collector.steps_per_batch=4"]
+    proc = run_recipe(
+        "reproduce.py", "env=point_mass", f"out_dir={out}", "seeds=[0]", "n_jobs=2", "env.grid_size=6",
+        "env.num_obstacles=3", "env.min_goal_dist=3", "env.max_steps=30", "env.image_size=24",
+        "env.view_size=4.0", "progress=false",
+        "pretrain_overrides=[" + ",".join(f'"{o}"' for o in pretrain) + "]",
+        "dqn_overrides=[" + ",".join(f'"{o}"' for o in dqn) + "]",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("figure2.png", "results.md", "pretrain/figure5.png", "dqn/multi_step_0/summary.json"):
+        assert (out / name).exists(), name
+    summary = json.loads((out / "dqn" / "none_0" / "summary.json").read_text())
+    assert summary["config"]["env"]["name"] == "point_mass"
