@@ -96,6 +96,19 @@ def test_reward_terminated_done_and_goal_channel_are_recomputed():
     assert (batch["next", "observation"][rows, 1, agent[:, 0], agent[:, 1]] == 1).all()
 
 
+def test_rows_that_are_not_relabelled_keep_the_env_flags():
+    rb, episodes = fill("final", her_ratio=0.5)
+    torch.manual_seed(1)
+    batch = rb.sample(64)
+    kept = batch[32:]  # TorchRL relabels the first int(n * her_ratio) rows
+    for i in range(32):
+        source = episodes[int(kept["episode"][i])]
+        step = next(t for t in source if t["achieved_goal"].tolist() == kept["achieved_goal"][i].tolist()
+                    and t["action"].item() == kept["action"][i].item())
+        assert kept["desired_goal"][i].tolist() == source[0]["desired_goal"].tolist()
+        assert kept["next", "terminated"][i].item() == step["next", "terminated"].item()
+
+
 def test_her_ratio_zero_keeps_the_original_goals():
     rb, episodes = fill("future", her_ratio=0.0)
     batch = rb.sample(128)

@@ -112,7 +112,10 @@ def test_terminated_exactly_within_the_goal_radius_and_the_reward_follows():
     for _ in range(60):
         td["action"] = env.expert_action(td)
         nxt = env.step(td)["next"]
-        distance = (nxt["achieved_goal"] - nxt["desired_goal"]).norm(dim=-1)
+        goal = nxt["desired_goal"]
+        assert torch.equal(goal - goal.floor(), torch.full_like(goal, 0.5))  # a free cell's centre
+        assert not bool(env._obstacles[torch.arange(16), goal[:, 0].long(), goal[:, 1].long()].any())
+        distance = (nxt["achieved_goal"] - goal).norm(dim=-1)
         terminated = nxt["terminated"].squeeze(-1)
         assert torch.equal(terminated, distance <= env.goal_radius)
         assert torch.equal(nxt["reward"].squeeze(-1), terminated.float() - 1.0)
@@ -222,14 +225,16 @@ def test_rollout_with_partial_resets_through_torchrl():
     data = env.rollout(25, break_when_any_done=False)
     assert data.shape == (4, 25)
     truncated = data["next", "truncated"].squeeze(-1)
-    assert bool(truncated[:, 9].all() | data["next", "terminated"][:, :10].any())
-    # After a done, the next step starts from a new episode's start cell centre.
+    terminated = data["next", "terminated"].squeeze(-1)
+    # Every world's first episode ends by step 10: at the goal, or truncated at step 10.
+    assert bool((truncated[:, 9] | terminated[:, :10].any(1)).all())
+    # After every done, the next step starts a new episode at rest at a start cell's centre.
     done = data["next", "done"].squeeze(-1)
-    k, t = done.nonzero()[0].tolist()
-    if t + 1 < 25:
+    for k, t in done[:, :-1].nonzero().tolist():
         start = data["achieved_goal"][k, t + 1]
         assert torch.allclose(start - start.floor(), torch.full((2,), 0.5), atol=1e-5)
         assert data["velocity"][k, t + 1].abs().max() == 0
+        assert data["frame_positions"][k, t + 1].eq(start).all()
     np.testing.assert_array_equal(data["observation"].shape[-3:], (6, 32, 32))
 
 
@@ -243,12 +248,17 @@ def test_a_partial_reset_does_not_rewrite_the_last_step_output():
 
 
 def test_mujoco_camera_shows_the_same_layout_as_the_rasteriser():
+    import mujoco
+
     env = EgocentricPointMassEnv(**{**SMALL, "num_obstacles": 12}, frame_stack=1, batch_size=(6,), seed=4)
-    td = env.reset()
     try:
-        camera = env.render_mujoco()
+        mujoco.Renderer(env._models[0], 8, 8).close()
     except Exception as err:  # no OpenGL context on this machine
-        pytest.skip(f"MuJoCo cannot render here: {err}")
+        pytest.skip(f"MuJoCo cannot make an OpenGL context here: {err}")
+    td = env.reset()
+    for _ in range(6):  # moving agents: the camera must follow the physics' current positions
+        td = env.step(td.set("action", torch.tensor([1, 2, 3, 4, 6, 7])))["next"]
+    camera = env.render_mujoco()
     ours = td["observation"]
     assert camera.shape == ours.shape and camera.dtype == torch.uint8
     for name in ("obstacle", "free", "outside"):

@@ -23,9 +23,14 @@ def test_records_decode_to_the_env_observations():
     env = EgocentricPointMassEnv(**SMALL, batch_size=(8,), seed=2)
     data = env.rollout(50, break_when_any_done=False).reshape(-1)
     codec = PointMassCodec(SMALL)
-    records = codec.transition_record(data, torch.arange(len(data)))
+    # Episode ids as the collector numbers them: a new id after every done, per world.
+    done = data["next", "done"].reshape(8, 50)
+    episode = (torch.cumsum(done.long(), 1) - done.long() + torch.arange(8).unsqueeze(1) * 100).reshape(-1)
+    ids, index = episode.unique(return_inverse=True)
+    first = torch.stack([(index == i).nonzero()[0, 0] for i in range(len(ids))])
+    records = codec.transition_record(data, index)
     assert sum(v.element_size() * v[0].numel() for v in records.values(True, True)) <= 64  # bytes/transition
-    episodes = codec.episode_record(data)
+    episodes = codec.episode_record(data[first])
     decoder = codec.decoder(episodes)
     decoder.show_goal = True  # the env's own observations show the goal
     out = decoder(records)
@@ -35,6 +40,7 @@ def test_records_decode_to_the_env_observations():
     assert torch.allclose(out["achieved_goal"], data["achieved_goal"], atol=1 / 1024)
     assert torch.equal(out["action"], data["action"])
     assert torch.equal(out["next", "terminated"], data["next", "terminated"])
+    assert torch.equal(out["next", "reward"], data["next", "reward"])
     assert torch.allclose(out["velocity"], data["velocity"], rtol=1e-2, atol=1e-2)
 
 

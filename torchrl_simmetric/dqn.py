@@ -308,6 +308,8 @@ def run_dqn_her(cfg) -> dict:
     if cfg.buffer.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
     autocast_context(torch.device("cpu"), cfg.autocast)  # an unknown name fails here
+    if cfg.env.name not in CODECS:
+        raise ValueError(f"unknown env {cfg.env.name!r}: choose env= one of {sorted(CODECS)}.")
     device = resolve_device(cfg.device)
     env_kwargs = kwargs_of(cfg.env)
     probe = CODECS[cfg.env.name](env_kwargs).make_env(seed=0)

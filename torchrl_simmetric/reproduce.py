@@ -26,7 +26,8 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 def _env_overrides(cfg: DictConfig) -> list[str]:
     """The env group and its constructor arguments, as overrides for the recipes."""
-    return [f"env={cfg.env.name}", *(f"env.{k}={v}" for k, v in env_kwargs(cfg.env).items())]
+    extra = {"dataset_epsilon": cfg.env.dataset_epsilon} if "dataset_epsilon" in cfg.env else {}
+    return [f"env={cfg.env.name}", *(f"env.{k}={v}" for k, v in {**env_kwargs(cfg.env), **extra}.items())]
 
 
 def _run(cmd: list[str], threads: int | None = None) -> None:

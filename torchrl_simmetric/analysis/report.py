@@ -175,11 +175,12 @@ def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progres
 
     kwargs = dict(encoders["multi_step"].env["kwargs"])
     env = EgocentricPointMassEnv(**kwargs, batch_size=(int(opts["num_states"]),), seed=int(opts["seed"]))
-    torch.manual_seed(int(opts["seed"]))
-    policy = make_expert_policy(env, 0.2)
-    td = env.reset()
-    for _ in range(20):
-        td = env.step(policy(td))["next"]
+    with torch.random.fork_rng():  # the epsilon-greedy draws leave the caller's RNG alone
+        torch.manual_seed(int(opts["seed"]))
+        policy = make_expert_policy(env, 0.2)
+        td = env.reset()
+        for _ in range(20):  # finished episodes restart (at rest: left out of the motion groups)
+            _, td = env.step_and_maybe_reset(policy(td))
     maps, shares = {}, {}
     for kind, enc in encoders.items():
         attention = egocentric_attention(

@@ -65,8 +65,8 @@ class GoalReplayBuffer(HERReplayBuffer):
     its episode ends and are then written as one contiguous block. Sampling relabels a
     fraction ``her_ratio`` of the batch with a goal reached later in the same episode
     (``strategy="future"``) or at its end (``"final"``, the paper's code), recomputes
-    reward, ``terminated`` and ``done`` for every sampled transition, and renders the
-    observations with the goal they now carry.
+    reward, ``terminated`` and ``done`` of the relabelled transitions (the others keep the
+    env's own), and renders the observations with the goal they now carry.
 
     Records are stored compactly (the dataset codec's record plus each transition's obstacle
     map: about 420 bytes for a 20x20 Nav2D grid instead of 9.6 KB of float images).
@@ -83,7 +83,10 @@ class GoalReplayBuffer(HERReplayBuffer):
         her_ratio: share of each batch that is relabelled (default 0.8).
         batch_size: default sample size.
         device: where sampled batches are rendered.
-        reward_fn: reward of a (relabelled) transition; the Nav2D sparse reward by default.
+        reward_fn: reward of a relabelled transition, called on the stored records (Nav2D:
+            int cells; point mass: int16 positions in 1/512 cell, see
+            :data:`~torchrl_simmetric.data.point_mass_codec.POSITION_SCALE`); by default the
+            sparse reward of the env (0 on reaching the goal, else -1).
     """
 
     def __init__(
@@ -196,9 +199,11 @@ class GoalReplayBuffer(HERReplayBuffer):
         data, info = super()._sample(batch_size)
         # TorchRL recomputed the reward of the relabelled rows; the episode end follows the
         # goal too: a transition that reaches its (new) goal must stop bootstrapping.
-        reached = self.goal_fn(data)
+        # TorchRL relabels the first int(n * her_ratio) rows; the others keep the env's own flags.
+        relabelled = data[: int(data.shape[0] * self.her_ratio)]
+        reached = self.goal_fn(relabelled)
         with data.unlock_():
-            data.set_(("next", "terminated"), reached)
-            data.set_(("next", "done"), reached | data.get(("next", "truncated")))
-            data.set_(("next", "reward"), self.reward_fn(data).to(data.get(("next", "reward")).dtype))
+            relabelled.set_(("next", "terminated"), reached)
+            relabelled.set_(("next", "done"), reached | relabelled.get(("next", "truncated")))
+            relabelled.set_(("next", "reward"), self.reward_fn(relabelled).to(relabelled.get(("next", "reward")).dtype))
         return self.decoder(data), info

@@ -71,7 +71,9 @@ class Nav2DEnv(StatefulBatchedEnv):
     Keyword Args:
         batch_size: number of worlds, ``()`` for one or ``(N,)``.
         device: where all state and outputs live.
-        seed: seed of the env's ``torch.Generator`` (drawn from torch's global RNG if None).
+        seed: seed of the env's ``torch.Generator`` (drawn from torch's global RNG if None). The
+            same seed and batch size give the same episodes (worlds are drawn in chunks that
+            grow with the batch, so another batch size gives other worlds).
 
     Examples:
         >>> from torchrl_simmetric.envs import Nav2DEnv

@@ -248,7 +248,9 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         agent_radius, mass, damping, gear, timestep: the physics.
         batch_size: ``()`` or ``(N,)``.
         device: where outputs (and rendering) live; physics always runs on the CPU.
-        seed: seed of the env's ``torch.Generator``.
+        seed: seed of the env's ``torch.Generator`` (drawn from torch's global RNG if None). The
+            same seed and batch size give the same episodes (layouts are drawn in chunks that
+            grow with the batch, so another batch size gives other layouts).
 
     Examples:
         >>> env = EgocentricPointMassEnv(batch_size=(4,), seed=0)
@@ -452,6 +454,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         for i in idx.tolist():
             self._camera_model.geom_rgba[:] = self._models[i].geom_rgba
             self._camera_model.geom_pos[:] = self._models[i].geom_pos
+            # After mj_step the poses are those before the last integration: bring them to qpos.
+            mujoco.mj_kinematics(self._models[i], self._datas[i])
             self._camera.update_scene(self._datas[i], camera="egocentric")
             frames.append(torch.from_numpy(self._camera.render().copy()).permute(2, 0, 1))
         image = torch.stack(frames).to(self.device)
