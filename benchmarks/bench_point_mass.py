@@ -24,13 +24,13 @@ from torchrl_simmetric.envs import EgocentricPointMassEnv, render_egocentric
 
 
 def bare_mujoco(env: EgocentricPointMassEnv, steps: int) -> float:
-    models, datas = env._models, env._datas
+    model, datas = env._model, env._datas
     controls = env._controls
     for i, data in enumerate(datas):
         data.ctrl[:] = controls[i % len(controls)]
     started = time.perf_counter()
     for _ in range(steps):
-        for model, data in zip(models, datas):
+        for data in datas:
             mujoco.mj_step(model, data, env.frame_skip)
     return steps * len(datas) / (time.perf_counter() - started)
 

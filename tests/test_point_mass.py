@@ -252,7 +252,7 @@ def test_mujoco_camera_shows_the_same_layout_as_the_rasteriser():
 
     env = EgocentricPointMassEnv(**{**SMALL, "num_obstacles": 12}, frame_stack=1, batch_size=(6,), seed=4)
     try:
-        mujoco.Renderer(env._models[0], 8, 8).close()
+        mujoco.Renderer(env._model, 8, 8).close()
     except Exception as err:  # no OpenGL context on this machine
         pytest.skip(f"MuJoCo cannot make an OpenGL context here: {err}")
     td = env.reset()

@@ -76,6 +76,11 @@ class Nav2DLayout:
         """Raise ``ValueError`` if ``params`` make this layout impossible (called once, at
         env construction)."""
 
+    def max_obstacle_cells(self, params: Nav2DParams) -> int:
+        """An upper bound on the obstacle cells of one drawn world (the point mass
+        preallocates that many boxes). Default: every cell."""
+        return params.grid_size**2
+
     def sample(
         self, num: int, params: Nav2DParams, generator: torch.Generator, device: torch.device
     ) -> LayoutSample:
@@ -159,6 +164,9 @@ class RandomLayout(Nav2DLayout):
                 "2 free cells for the start and the goal: lower num_obstacles or "
                 "obstacle_diameter, or raise grid_size."
             )
+
+    def max_obstacle_cells(self, params: Nav2DParams) -> int:
+        return min(params.num_obstacles * params.obstacle_diameter**2, params.grid_size**2)
 
     def sample(self, num, params, generator, device):
         size = params.grid_size

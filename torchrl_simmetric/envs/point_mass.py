@@ -2,7 +2,6 @@
 egocentric camera, as a batched TorchRL environment."""
 from __future__ import annotations
 
-import copy
 from typing import Sequence
 
 import mujoco
@@ -38,16 +37,19 @@ def _rgba(name: str, alpha: float = 1.0) -> str:
     return " ".join(f"{v / 255:.6f}" for v in PALETTE[name]) + f" {alpha}"
 
 
+#: Where unused obstacle boxes wait: far below the floor, out of reach and out of view.
+PARKED = (-100.0, -100.0, -50.0)
+
+
 def point_mass_xml(
-    grid_size: int, *, agent_radius: float, mass: float, damping: float, gear: float, timestep: float,
-    view_size: float = 6.0, goal_radius: float = 0.5,
+    grid_size: int, *, num_boxes: int, agent_radius: float, mass: float, damping: float, gear: float,
+    timestep: float, view_size: float = 6.0, goal_radius: float = 0.5,
 ) -> str:
     """MJCF of the arena: a planar point mass (two slide joints with damping, one motor each),
-    four walls around ``[0, G] x [0, G]`` and one unit box per cell of the grid. A cell's box
-    takes part in collisions only while that cell is an obstacle (its ``contype`` /
-    ``conaffinity`` are switched at reset), so the model is compiled once and never again.
-    The boxes are compiled as colliding: MuJoCo also filters contacts per body with masks it
-    derives at compile time, so a geom compiled with zero masks could never be switched on.
+    four walls around ``[0, G] x [0, G]`` and ``num_boxes`` unit obstacle boxes on mocap bodies,
+    parked out of reach below the floor. At reset each arena moves as many boxes as its layout
+    has obstacle cells onto those cells (``MjData.mocap_pos``), so one model, compiled once,
+    serves every arena, and the collision search only sees the boxes an arena can use.
 
     For MuJoCo's own camera (``renderer="mujoco"``) the model also holds floor planes, a goal
     disk and an orthographic camera riding on the agent, looking down with the image rows
@@ -63,10 +65,11 @@ def point_mass_xml(
         f'    <geom name="wall{i}" type="box" pos="{x} {y} 0" size="{sx} {sy} 0.5" rgba="{_rgba("outside")}"/>'
         for i, (x, y, sx, sy) in enumerate(walls)
     )
+    parked = " ".join(str(v) for v in PARKED)
     cell_xml = "\n".join(
-        f'    <geom name="cell_{r}_{c}" type="box" pos="{r + 0.5} {c + 0.5} 0" size="0.5 0.5 0.5" '
-        f'contype="1" conaffinity="1" rgba="{_rgba("obstacle", 0.0)}"/>'
-        for r in range(grid_size) for c in range(grid_size)
+        f'    <body name="obstacle_{k}" mocap="true" pos="{parked}">'
+        f'<geom type="box" size="0.5 0.5 0.5" rgba="{_rgba("obstacle")}"/></body>'
+        for k in range(num_boxes)
     )
     return f"""<mujoco model="egocentric_point_mass">
   <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>
@@ -79,8 +82,9 @@ def point_mass_xml(
           contype="0" conaffinity="0" rgba="{_rgba("outside")}"/>
     <geom name="floor" type="plane" pos="{half} {half} -0.5" size="{half} {half} 0.1"
           contype="0" conaffinity="0" rgba="{_rgba("free")}"/>
-    <geom name="goal" type="cylinder" pos="0.5 0.5 -0.49" size="{goal_radius} 0.005"
-          contype="0" conaffinity="0" rgba="{_rgba("goal")}"/>
+    <body name="goal" mocap="true" pos="0.5 0.5 -0.49">
+      <geom type="cylinder" size="{goal_radius} 0.005" contype="0" conaffinity="0" rgba="{_rgba("goal")}"/>
+    </body>
 {wall_xml}
 {cell_xml}
     <body name="agent">
@@ -195,8 +199,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     guaranteed) with a point mass simulated by MuJoCo: actions set the agent's acceleration,
     and the agent slides, collides with obstacles and walls, and carries momentum. The camera
     follows the agent, so only part of the arena is in view; a black line points to the goal.
-    One env object simulates ``batch_size`` arenas (one ``MjData`` and ``MjModel`` copy each,
-    stepped on the CPU); images are rendered in torch on ``device``.
+    One env object simulates ``batch_size`` arenas (one ``MjData`` each, on one shared
+    ``MjModel``, stepped on the CPU); images are rendered in torch on ``device``.
 
     ## Observation Space
     ``"observation"``: uint8 ``[*B, 3 * frame_stack, S, S]``, the last ``frame_stack`` RGB
@@ -370,14 +374,16 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
 
     def _build_physics(self) -> None:
         n, g = self._num_worlds, self.grid_size
-        base = mujoco.MjModel.from_xml_string(
-            point_mass_xml(g, **self.physics, view_size=self.view_size, goal_radius=self.goal_radius)
-        )
-        self._models = [base] + [copy.deepcopy(base) for _ in range(n - 1)]
-        self._datas = [mujoco.MjData(m) for m in self._models]
-        first = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, "cell_0_0")
-        self._cell_geoms = slice(first, first + g * g)
-        self._goal_geom = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, "goal")
+        self._num_boxes = get_layout(self.layout_name).max_obstacle_cells(self.params)
+        base = mujoco.MjModel.from_xml_string(point_mass_xml(
+            g, num_boxes=self._num_boxes, **self.physics, view_size=self.view_size, goal_radius=self.goal_radius
+        ))
+        self._model = base
+        self._datas = [mujoco.MjData(base) for _ in range(n)]
+        mocap = base.body_mocapid
+        self._box_mocap = [int(mocap[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, f"obstacle_{k}")])
+                           for k in range(self._num_boxes)]
+        self._goal_mocap = int(mocap[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "goal")])
         self._camera = None  # a mujoco.Renderer, made on first use (renderer="mujoco")
         self._controls = np.asarray(POINT_MASS_ACTIONS, dtype=np.float64)
         self._obstacles = torch.zeros(n, g, g, dtype=torch.bool)
@@ -411,14 +417,21 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             self._reached[idx], self._planes[idx] = reached, planes
             self._steps[idx] = 0
             self._started[idx] = True
-            flags = obstacles.reshape(len(idx), -1).numpy().astype(np.int32)
+            counts = obstacles.flatten(1).sum(-1)
+            if int(counts.max()) > self._num_boxes:
+                raise RuntimeError(
+                    f"layout {self.layout_name!r} drew {int(counts.max())} obstacle cells, more than its "
+                    f"max_obstacle_cells ({self._num_boxes}): fix the layout's max_obstacle_cells."
+                )
             for j, i in enumerate(idx.tolist()):
-                model, data = self._models[i], self._datas[i]
-                model.geom_contype[self._cell_geoms] = flags[j]
-                model.geom_conaffinity[self._cell_geoms] = flags[j]
-                model.geom_rgba[self._cell_geoms, 3] = flags[j]  # only obstacles are visible
-                model.geom_pos[self._goal_geom, :2] = self._goal[i].numpy()
+                model, data = self._model, self._datas[i]
                 mujoco.mj_resetData(model, data)
+                cells = obstacles[j].nonzero().numpy()
+                boxes = np.tile(np.asarray(PARKED), (self._num_boxes, 1))
+                boxes[: len(cells), :2] = cells + 0.5
+                boxes[: len(cells), 2] = 0.0
+                data.mocap_pos[self._box_mocap] = boxes
+                data.mocap_pos[self._goal_mocap, :2] = self._goal[i].numpy()
                 data.qpos[:] = start[j].numpy() + 0.5
                 mujoco.mj_forward(model, data)
                 self._qpos[i], self._qvel[i] = data.qpos, data.qvel
@@ -448,14 +461,11 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         CPU (software OpenGL); the torch rasteriser is the default."""
         idx = torch.arange(self._num_worlds) if idx is None else idx
         if self._camera is None:
-            self._camera_model = copy.deepcopy(self._models[0])
-            self._camera = mujoco.Renderer(self._camera_model, self.image_size, self.image_size)
+            self._camera = mujoco.Renderer(self._model, self.image_size, self.image_size)
         frames = []
         for i in idx.tolist():
-            self._camera_model.geom_rgba[:] = self._models[i].geom_rgba
-            self._camera_model.geom_pos[:] = self._models[i].geom_pos
             # After mj_step the poses are those before the last integration: bring them to qpos.
-            mujoco.mj_kinematics(self._models[i], self._datas[i])
+            mujoco.mj_kinematics(self._model, self._datas[i])
             self._camera.update_scene(self._datas[i], camera="egocentric")
             frames.append(torch.from_numpy(self._camera.render().copy()).permute(2, 0, 1))
         image = torch.stack(frames).to(self.device)
@@ -501,7 +511,8 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             raise RuntimeError("EgocentricPointMassEnv.step called before reset: call env.reset() first.")
         action = self._check_action(tensordict.get("action", None)).numpy()
         controls, skip = self._controls[action], self.frame_skip
-        for i, (model, data) in enumerate(zip(self._models, self._datas)):
+        model = self._model
+        for i, data in enumerate(self._datas):
             data.ctrl[:] = controls[i]
             mujoco.mj_step(model, data, skip)
             self._qpos[i], self._qvel[i] = data.qpos, data.qvel
