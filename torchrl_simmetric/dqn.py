@@ -163,7 +163,7 @@ def train_dqn_her(
     policy = TensorDictSequential(actor, exploration)
     rb = GoalReplayBuffer(
         LazyTensorStorage(capacity), env_name=env_name, env_kwargs=env.constructor_kwargs, strategy=strategy,
-        her_ratio=her_ratio, batch_size=batch_size, device=device,
+        her_ratio=her_ratio, device=device,
     )
     loss = DQNLoss(
         actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=env.action_spec_unbatched
@@ -213,9 +213,16 @@ def train_dqn_her(
         qnet.register_forward_pre_hook(lambda *_: clock.start("network_forward"))
         qnet.register_forward_hook(lambda *_: clock.stop("network_forward"))
 
-    def update():
+    def minibatches(k: int):
+        """``k`` minibatches of ``batch_size`` from one draw of ``k * batch_size``: the buffer's
+        per-call cost (relabelling, rendering) is paid once. The draw is shuffled first, since
+        TorchRL relabels its leading ``her_ratio`` share of rows."""
         with clock("sample"):
-            batch = rb.sample()
+            drawn = rb.sample(k * batch_size)
+            drawn = drawn[torch.randperm(drawn.shape[0], device=drawn.device)]
+        return drawn.split(batch_size)
+
+    def update(batch):
         with clock("loss"):
             out = loss(batch)
         optim.zero_grad(set_to_none=True)
@@ -250,8 +257,10 @@ def train_dqn_her(
         if len(rb) >= warmup_steps:
             updates_due += frames * updates_per_step
             while updates_due >= 1:
-                last_loss = update()
-                updates_due -= 1
+                k = min(int(updates_due), 64)
+                for minibatch in minibatches(k):
+                    last_loss = update(minibatch)
+                updates_due -= k
         if steps - last_eval >= eval_every or steps >= total_steps:
             last_eval = steps
             last_loss = float(last_loss)
