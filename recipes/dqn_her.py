@@ -1,4 +1,4 @@
-"""Double DQN + hindsight experience replay on Nav2D, the Q-network's encoder initialised from
+"""Double DQN + hindsight experience replay on Nav2D or the point mass, the Q-network's encoder initialised from
 a pretraining run (multi-step phi, single-step psi) or at random.
 
     python recipes/dqn_her.py init=multi_step encoder_path=RUN_DIR total_steps=100_000 seed=0 out_dir=DIR

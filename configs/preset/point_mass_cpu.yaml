@@ -1,7 +1,8 @@
 # @package _global_
-# The point mass, reduced for a 2-core CPU (PROVISIONAL: not yet timed end to end, see
-# CHANGELOG.md): an 8x8 arena with 6 obstacles, 48-pixel frames, 300,000 transitions (epsilon
-# 0.2), the default pretraining budget and 10,000 DQN steps per run.
+# The point mass, reduced for a 2-core CPU: an 8x8 arena with 6 obstacles, 48-pixel frames,
+# 300,000 transitions (epsilon 0.2), the default pretraining budget (measured: 14 min here) and
+# 10,000 DQN steps per run (PROVISIONAL: the DQN stage has not been run end to end yet, see
+# CHANGELOG.md).
 #   python recipes/reproduce.py preset=point_mass_cpu
 defaults:
   - override /env: point_mass

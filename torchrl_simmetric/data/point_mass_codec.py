@@ -4,7 +4,8 @@ An egocentric frame is a function of (obstacle cells, agent position, goal), so 
 stores the agent positions of its stacked frames and the next position (fixed point, 1/512 of
 a cell), the velocities, the goal, action, reward and flags, and the index of its episode;
 each episode's obstacle map is stored once. Rendering a batch of frames is cheaper than
-reading 12 KB images per transition. The stored observations have the goal masked out (no
+reading the 48 KB of images (observation and next, 2 stacked 64x64 RGB frames each) per
+transition. The stored observations have the goal masked out (no
 goal disk, no goal line), as the paper's datasets do.
 """
 from __future__ import annotations
