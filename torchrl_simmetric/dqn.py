@@ -76,6 +76,10 @@ def greedy_success_rate(actor: QValueActor, env: EnvBase, seed: int) -> float:
     return float(success.float().mean())
 
 
+#: Minibatches drawn from the buffer per call (see ``next_minibatch`` in :func:`train_dqn_her`).
+DRAW_AHEAD = 16
+
+
 class _Stopwatch:
     """Accumulates seconds per name into ``timings``; does nothing when it is None."""
 
@@ -213,14 +217,20 @@ def train_dqn_her(
         qnet.register_forward_pre_hook(lambda *_: clock.start("network_forward"))
         qnet.register_forward_hook(lambda *_: clock.stop("network_forward"))
 
-    def minibatches(k: int):
-        """``k`` minibatches of ``batch_size`` from one draw of ``k * batch_size``: the buffer's
-        per-call cost (relabelling, rendering) is paid once. The draw is shuffled first, since
-        TorchRL relabels its leading ``her_ratio`` share of rows."""
-        with clock("sample"):
-            drawn = rb.sample(k * batch_size)
-            drawn = drawn[torch.randperm(drawn.shape[0], device=drawn.device)]
-        return drawn.split(batch_size)
+    # Minibatches are drawn several at a time (one buffer call pays the relabelling and
+    # rendering once) and kept until the buffer changes. The buffer only changes when an episode
+    # ends and is written whole, so a minibatch drawn ahead is distributed exactly like one drawn
+    # at its update; the ones left when an episode is written are dropped.
+    drawn_ahead: list = []
+
+    def next_minibatch():
+        if not drawn_ahead:
+            with clock("sample"):
+                drawn = rb.sample(DRAW_AHEAD * batch_size)
+                # Shuffled: TorchRL relabels the leading her_ratio share of the rows.
+                drawn = drawn[torch.randperm(drawn.shape[0], device=drawn.device)]
+            drawn_ahead.extend(drawn.split(batch_size))
+        return drawn_ahead.pop()
 
     def update(batch):
         with clock("loss"):
@@ -246,7 +256,8 @@ def train_dqn_her(
         steps += frames
         exploration.step(frames)
         with clock("buffer_write"):
-            rb.extend_episodes(batch)
+            if rb.extend_episodes(batch):
+                drawn_ahead.clear()
         done = batch.get(("next", "done")).reshape(num_envs, -1).cpu()
         reward = batch.get(("next", "reward")).reshape(num_envs, -1).cpu()
         recent.extend(batch.get(("next", "terminated")).reshape(num_envs, -1)[done.to(device)].tolist())
@@ -257,10 +268,8 @@ def train_dqn_her(
         if len(rb) >= warmup_steps:
             updates_due += frames * updates_per_step
             while updates_due >= 1:
-                k = min(int(updates_due), 64)
-                for minibatch in minibatches(k):
-                    last_loss = update(minibatch)
-                updates_due -= k
+                last_loss = update(next_minibatch())
+                updates_due -= 1
         if steps - last_eval >= eval_every or steps >= total_steps:
             last_eval = steps
             last_loss = float(last_loss)
