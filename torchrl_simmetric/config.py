@@ -6,7 +6,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["collect_from_config", "env_kwargs", "resolve_device", "to_yaml"]
+__all__ = ["collect_from_config", "env_kwargs", "open_run_dir", "resolve_device", "to_yaml"]
 
 #: Keys of an ``env`` config group that are not constructor arguments.
 _ENV_META_KEYS = ("name", "dataset_epsilon")
@@ -31,6 +31,23 @@ def resolve_device(device: str | None) -> torch.device:
 
 def to_yaml(cfg: DictConfig) -> str:
     return OmegaConf.to_yaml(cfg, resolve=True)
+
+
+def open_run_dir(cfg: DictConfig):
+    """The recipe's ``out_dir``, created, with the resolved config written into it. A folder
+    that already holds a run is refused unless ``cfg.resume``."""
+    from pathlib import Path
+
+    from torchrl_simmetric.utils import atomic_write_text
+
+    run_dir = Path(cfg.out_dir)
+    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
+        raise FileExistsError(
+            f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
+    return run_dir
 
 
 def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: torch.device | None = None):

@@ -305,12 +305,11 @@ def run_dqn_her(cfg) -> dict:
     """The whole of ``recipes/dqn_her.py``: check the inputs, build the Q-network's encoder
     (random, or psi / phi from a pretraining run), train, log, write ``summary.json``."""
     import json
-    from pathlib import Path
 
     from omegaconf import OmegaConf
     from torchrl.record.loggers import get_logger
 
-    from torchrl_simmetric.config import env_kwargs as kwargs_of, resolve_device, to_yaml
+    from torchrl_simmetric.config import env_kwargs as kwargs_of, open_run_dir, resolve_device
     from torchrl_simmetric.data.her import HER_STRATEGIES
     from torchrl_simmetric.modules import CoordConvEncoder
     from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
@@ -350,13 +349,7 @@ def run_dqn_her(cfg) -> dict:
     if not cfg.finetune:
         encoder.requires_grad_(False)
 
-    run_dir = Path(cfg.out_dir)
-    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
-        raise FileExistsError(
-            f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
-        )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
+    run_dir = open_run_dir(cfg)
     logger = None if cfg.logger in (None, "none", "") else get_logger(
         cfg.logger, logger_name=str(run_dir / "logs"), experiment_name="dqn_her"
     )

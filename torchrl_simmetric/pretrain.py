@@ -13,12 +13,12 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
-from torchrl_simmetric.config import collect_from_config, resolve_device, to_yaml
+from torchrl_simmetric.config import collect_from_config, open_run_dir, resolve_device
 from torchrl_simmetric.data import load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
 from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLoss
 from torchrl_simmetric.training import Stage, train_stage
-from torchrl_simmetric.utils import atomic_save, atomic_write_json, atomic_write_text
+from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
 __all__ = ["ENCODER_KINDS", "load_encoder", "run_pretraining", "save_encoder"]
 
@@ -114,13 +114,7 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     """
     started = time.perf_counter()
     device = resolve_device(cfg.device)
-    run_dir = Path(cfg.out_dir)
-    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
-        raise FileExistsError(
-            f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
-        )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
+    run_dir = open_run_dir(cfg)
     torch.manual_seed(int(cfg.seed))
 
     # 1. Offline data (collected first when no dataset is given).

@@ -1,9 +1,30 @@
 """What the batched, stateful envs of this package share."""
 from __future__ import annotations
 
+from typing import Sequence
+
+import torch
 from torchrl.envs import EnvBase
 
-__all__ = ["StatefulBatchedEnv"]
+__all__ = ["StatefulBatchedEnv", "check_batch_size", "check_int_params"]
+
+
+def check_batch_size(env_name: str, batch_size: Sequence[int] | torch.Size, worlds: str = "worlds") -> torch.Size:
+    """``batch_size`` as a ``torch.Size``, refused unless it is ``()`` or ``(N,)``."""
+    batch_size = torch.Size(batch_size)
+    if len(batch_size) > 1:
+        raise ValueError(
+            f"{env_name} takes batch_size=() or (N,), got {tuple(batch_size)}: flatten your "
+            f"{worlds} into one batch dimension."
+        )
+    return batch_size
+
+
+def check_int_params(*checks: tuple[str, object, int]) -> None:
+    """Refuse any ``(name, value, low)`` whose value is not an integer >= low (bools included)."""
+    for name, value, low in checks:
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
 
 
 class StatefulBatchedEnv(EnvBase):

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
-from torchrl_simmetric.envs.common import StatefulBatchedEnv
+from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_batch_size, check_int_params
 from torchrl_simmetric.envs.grid import (
     ACTION_DELTAS,
     MAX_GRID_SIZE,
@@ -102,21 +102,14 @@ class Nav2DEnv(StatefulBatchedEnv):
         device: torch.device | str | None = None,
         seed: int | None = None,
     ):
-        batch_size = torch.Size(batch_size)
-        if len(batch_size) > 1:
-            raise ValueError(
-                f"Nav2DEnv takes batch_size=() or (N,), got {tuple(batch_size)}: flatten your "
-                "worlds into one batch dimension."
-            )
-        for name, value, low in (
+        batch_size = check_batch_size("Nav2DEnv", batch_size)
+        check_int_params(
             ("grid_size", grid_size, 2),
             ("num_obstacles", num_obstacles, 0),
             ("obstacle_diameter", obstacle_diameter, 1),
             ("min_goal_dist", min_goal_dist, 1),
             ("max_steps", max_steps, 1),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+        )
         if grid_size > MAX_GRID_SIZE:
             raise ValueError(f"grid_size must be <= {MAX_GRID_SIZE}, got {grid_size}.")
         if min_goal_dist > 2 * (grid_size - 1):

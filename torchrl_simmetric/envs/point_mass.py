@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
-from torchrl_simmetric.envs.common import StatefulBatchedEnv
+from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_batch_size, check_int_params
 from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, distance_at
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 
@@ -291,19 +291,12 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         device: torch.device | str | None = None,
         seed: int | None = None,
     ):
-        batch_size = torch.Size(batch_size)
-        if len(batch_size) > 1:
-            raise ValueError(
-                f"EgocentricPointMassEnv takes batch_size=() or (N,), got {tuple(batch_size)}: "
-                "flatten your arenas into one batch dimension."
-            )
-        for name, value, low in (
+        batch_size = check_batch_size("EgocentricPointMassEnv", batch_size, "arenas")
+        check_int_params(
             ("grid_size", grid_size, 2), ("num_obstacles", num_obstacles, 0), ("min_goal_dist", min_goal_dist, 1),
             ("max_steps", max_steps, 1), ("image_size", image_size, 8), ("frame_stack", frame_stack, 1),
             ("frame_skip", frame_skip, 1),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+        )
         for name, value in (("view_size", view_size), ("goal_radius", goal_radius), ("agent_radius", agent_radius),
                             ("mass", mass), ("damping", damping), ("gear", gear), ("timestep", timestep)):
             if not float(value) > 0:
