@@ -13,7 +13,7 @@ from torchrl_simmetric.modules import (
     GaussianForwardModel,
     InverseDynamicsHead,
 )
-from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLoss
+from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
 
 B, OBS, D, A = 6, 5, 8, 3
 
@@ -160,6 +160,28 @@ def test_soft_update_is_the_ema_of_algorithm_1():
     online = loss.encoder_network_params["weight"]
     expected = 0.9 * target_before["weight"] + 0.1 * online
     assert torch.allclose(loss.target_encoder_network_params["weight"], expected)
+
+
+def test_fused_soft_update_matches_torchrl_soft_update():
+    """Same targets as TorchRL's SoftUpdate step after step, also after the loss's state dict
+    was loaded (which writes the parameters in place, so the cached leaves stay live)."""
+    reference, ref_encoder, _ = make_metric_loss()
+    fused, fused_encoder, _ = make_metric_loss()
+    ref_updater, fused_updater = SoftUpdate(reference, tau=0.1), FusedSoftUpdate(fused, tau=0.1)
+    state = {k: v + 0.5 for k, v in fused.state_dict().items()}
+    fused.load_state_dict(state)
+    reference.load_state_dict(state)
+    for step in range(3):
+        with torch.no_grad():
+            ref_encoder.weight.add_(step + 1.0)
+            fused_encoder.weight.add_(step + 1.0)
+        ref_updater.step()
+        fused_updater.step()
+        for name in ("weight", "bias"):
+            ref_target = reference.target_encoder_network_params[name]
+            assert torch.allclose(fused.target_encoder_network_params[name], ref_target, atol=1e-6)
+    # and it really moved: 0.9 * old target + 0.1 * online at every step
+    assert not torch.allclose(fused.target_encoder_network_params["weight"], state["target_encoder_network_params.weight"])
 
 
 def test_set_keys_and_bad_options():

@@ -18,11 +18,12 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage
 from torchrl.envs import EnvBase
 from torchrl.modules import EGreedyModule, QValueActor
-from torchrl.objectives import DQNLoss, SoftUpdate
+from torchrl.objectives import DQNLoss
 
 from torchrl_simmetric.data.dataset import CODECS
 from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.modules import mlp
+from torchrl_simmetric.objectives import FusedSoftUpdate
 from torchrl_simmetric.training import autocast_context
 from torchrl_simmetric.utils import atomic_save
 
@@ -173,7 +174,7 @@ def train_dqn_her(
         actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=env.action_spec_unbatched
     )
     loss.make_value_estimator(gamma=gamma)
-    updater = SoftUpdate(loss, tau=tau)
+    updater = FusedSoftUpdate(loss, tau=tau)  # TorchRL's SoftUpdate in one fused kernel call
     # The fused kernel: one pass over all parameters instead of a Python loop per tensor.
     optim = torch.optim.Adam(loss.parameters(), lr=lr, fused=True)
 

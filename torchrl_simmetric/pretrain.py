@@ -10,13 +10,12 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.config import collect_from_config, open_run_dir, resolve_device
 from torchrl_simmetric.data import load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
-from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLoss
+from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
 from torchrl_simmetric.training import Stage, train_stage
 from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
@@ -162,7 +161,7 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
         action_reduction=ms.action_reduction, pairs=ms.pairs, distance_loss=ms.distance_loss,
         transition=ms.transition, base_scale=ms.base_scale,
     )
-    updater = SoftUpdate(loss, tau=float(ms.tau))
+    updater = FusedSoftUpdate(loss, tau=float(ms.tau))
     optimizers = {
         "encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr)),
         "forward_model": torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr)),

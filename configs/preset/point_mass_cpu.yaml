@@ -1,27 +1,29 @@
 # @package _global_
-# The point mass, reduced for a 2-core CPU: an 8x8 arena with 6 obstacles, 48-pixel frames,
-# 300,000 transitions (epsilon 0.2), the default pretraining budget (measured: 14 min here) and
-# 10,000 DQN steps per run (PROVISIONAL: the DQN stage has not been run end to end yet, see
-# CHANGELOG.md).
+# The point mass, reduced for a 2-core CPU: a 5x5 arena with 2 obstacles, 32-pixel frames,
+# 10 physics sub-steps per env step (the released code: 5) so that an episode is short (the
+# expert needs ~10 steps), 300,000 transitions (epsilon 0.2), the default pretraining budget
+# and 6,000 DQN steps per run. The paper needs ~200,000 DQN steps on the full task; on this
+# budget the comparison is a smoke-level look, see README.md for what it showed.
 #   python recipes/reproduce.py preset=point_mass_cpu
 defaults:
   - override /env: point_mass
 env:
-  grid_size: 8
-  num_obstacles: 6
-  min_goal_dist: 4
-  max_steps: 80
-  image_size: 48
+  grid_size: 5
+  num_obstacles: 2
+  min_goal_dist: 2
+  max_steps: 30
+  image_size: 32
   view_size: 5.0
+  frame_skip: 10
 num_transitions: 300_000
 num_envs: 256
 frames_per_batch: 16_384
-total_steps: 10_000       # DQN env steps per run
+total_steps: 6_000        # DQN env steps per run
 exploration:
-  eps_steps: 4_000
+  eps_steps: 3_000
 collector:
   num_envs: 4
   steps_per_batch: 4
 eval:
-  every: 500
+  every: 1_000
   episodes: 50
