@@ -107,6 +107,23 @@ def bench_torch(batch: int, steps: int, device: str) -> tuple[float, float]:
     return batch * steps / elapsed, episodes / elapsed
 
 
+def bench_copy_floor(batch: int, steps: int, device: str) -> float:
+    """Env steps/s if a step did nothing but the two observation copies it must make with
+    TorchRL's auto-reset: a fresh [batch, 3, 20, 20] float32 tensor for the step's
+    ``("next", "observation")`` and another for the root after the partial reset (the
+    transition just recorded keeps the first, so the reset cannot write into it)."""
+    static = torch.rand(batch, 3, 20, 20, device=device)
+    for _ in range(20):
+        static.clone()
+    start = time.perf_counter()
+    for _ in range(steps):
+        static.clone()
+        static.clone()
+    if device != "cpu":
+        torch.cuda.synchronize()
+    return batch * steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch", type=int, default=1024)
@@ -120,6 +137,9 @@ def main() -> None:
     print(f"numpy single env        : {numpy_rate:12,.0f} env steps/s")
     print(f"Nav2DEnv batch {args.batch:<8d}: {torch_rate:12,.0f} env steps/s ({resets:,.0f} resets/s)")
     print(f"speed-up                : {torch_rate / numpy_rate:12.1f} x")
+    floor = bench_copy_floor(args.batch, args.steps, args.device)
+    print(f"two obs copies per step : {floor:12,.0f} env steps/s (the memory-traffic ceiling of a step;"
+          f" the env reaches {torch_rate / floor:.0%} of it)")
 
 
 if __name__ == "__main__":

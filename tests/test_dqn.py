@@ -1,11 +1,27 @@
 """The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4."""
 import torch
 
-from torchrl_simmetric.dqn import greedy_success_rate, train_dqn_her
+from torchrl_simmetric.dqn import greedy_success_rate, rescale_latent, train_dqn_her
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.modules import CoordConvEncoder
 
 EMPTY_8x8 = dict(grid_size=8, num_obstacles=0, min_goal_dist=4, max_steps=30)
+
+
+def test_rescale_latent_scales_the_output_exactly_and_to_unit_spread():
+    torch.manual_seed(0)
+    encoder = CoordConvEncoder((3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1))
+    obs = Nav2DEnv(**EMPTY_8x8, batch_size=(64,), seed=0).reset()["observation"]
+    with torch.no_grad():
+        before = encoder(obs)
+        factor = rescale_latent(encoder, obs)
+        after = encoder(obs)
+    assert factor > 1  # a fresh encoder's latents barely vary
+    torch.testing.assert_close(after, factor * before, rtol=1e-4, atol=1e-6)
+    assert abs(float(after.std(0).mean()) - 1.0) < 1e-4
+    # the ratios of pairwise l1 distances, which is what a metric encoder learned, are kept
+    d_before, d_after = torch.cdist(before, before, p=1), torch.cdist(after, after, p=1)
+    torch.testing.assert_close(d_after, factor * d_before, rtol=1e-4, atol=1e-4)
 
 
 def test_greedy_success_rate_against_hand_computed_outcomes():

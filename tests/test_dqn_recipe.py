@@ -51,6 +51,7 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     summary = run_dqn_her(config("init=multi_step", f"encoder_path={run}", "finetune=false", f"out_dir={tmp_path / 'a'}"))
     assert summary["init"] == "multi_step" and summary["finetune"] is False
     assert summary["env_steps"] >= 120
+    assert summary["latent_factor"] is None  # latent_scale=none: the encoder as trained
 
 
 @pytest.mark.parametrize(
@@ -59,6 +60,7 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
         (["init=multi_step"], ValueError, "init=multi_step needs encoder_path=RUN_DIR"),
         (["init=both"], ValueError, "init must be none, single_step or multi_step"),
         (["buffer.strategy=last"], ValueError, "unknown HER strategy 'last'"),
+        (["latent_scale=big"], ValueError, "latent_scale must be none or unit"),
     ],
 )
 def test_bad_input_fails_before_training(tmp_path, overrides, error, match):

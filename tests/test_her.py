@@ -61,6 +61,25 @@ def test_only_finished_episodes_are_stored_and_each_is_contiguous():
         assert len(idx) == length and (idx.diff() == 1).all()
 
 
+def test_a_collector_that_refills_one_buffer_is_refused():
+    """Running episodes wait as views of their batch: a batch that arrives in the memory of
+    the previous one (return_same_td=True) would have overwritten them, so it is refused;
+    a clone of it is stored exactly like the original batches."""
+    batches = collect()
+    reference = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8)
+    refilled = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8)
+    shared = batches[0].clone()
+    for batch in batches:
+        reference.extend_episodes(batch)
+        shared.update_(batch)
+        refilled.extend_episodes(shared.clone())
+    assert len(refilled) == len(reference) > 0
+    assert (refilled.storage[: len(refilled)] == reference.storage[: len(reference)]).all()
+    refilled.extend_episodes(shared)
+    with pytest.raises(ValueError, match="return_same_td"):
+        refilled.extend_episodes(shared)
+
+
 @pytest.mark.parametrize("strategy", ["future", "final"])
 def test_relabelled_goals_come_from_the_same_episode(strategy):
     rb, episodes = fill(strategy)

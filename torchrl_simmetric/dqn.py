@@ -27,7 +27,7 @@ from torchrl_simmetric.objectives import FusedSoftUpdate
 from torchrl_simmetric.training import autocast_context
 from torchrl_simmetric.utils import atomic_save
 
-__all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "run_dqn_her", "train_dqn_her"]
+__all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "rescale_latent", "run_dqn_her", "train_dqn_her"]
 
 
 class QNetwork(nn.Module):
@@ -57,6 +57,32 @@ def make_q_actor(env: EnvBase, encoder: nn.Module, hidden: int = 256, autocast: 
         QNetwork(encoder, env.NUM_ACTIONS, hidden, autocast=autocast), in_keys=["observation"],
         spec=env.action_spec_unbatched,
     )
+
+
+@torch.no_grad()
+def rescale_latent(encoder: nn.Module, observation: torch.Tensor, target_std: float = 1.0) -> float:
+    """Scale a CoordConv encoder's output by one positive factor so that its latents vary
+    across ``observation`` (a batch) with a mean per-dimension standard deviation of
+    ``target_std``; returns the factor.
+
+    The last convolution's weight and bias are multiplied by the factor. ReLU and max pooling
+    commute with a positive scale, so the latent is exactly ``factor * encoder(x)``: distances
+    between latents keep their ratios (a metric encoder stays the same metric, up to scale),
+    only their size changes. A pretrained encoder whose latents barely vary (phi trained with
+    ``base_scale=batch_mean`` has mean pairwise distances ~0.5 summed over 196 dimensions)
+    otherwise hands the fresh Q head inputs that look constant.
+    """
+    convs = [m for m in encoder.modules() if isinstance(m, nn.Conv2d)]
+    if not convs:
+        raise ValueError("rescale_latent needs an encoder with a Conv2d layer (a CoordConvEncoder).")
+    spread = float(encoder(observation).float().std(0).mean())
+    if not spread > 0:
+        raise ValueError("the encoder's latents do not vary over these observations: nothing to rescale.")
+    factor = float(target_std) / spread
+    convs[-1].weight.mul_(factor)
+    if convs[-1].bias is not None:
+        convs[-1].bias.mul_(factor)
+    return factor
 
 
 @torch.no_grad()
@@ -323,6 +349,8 @@ def run_dqn_her(cfg) -> dict:
         raise ValueError(
             f"init={cfg.init} needs encoder_path=RUN_DIR, the out_dir of a `python recipes/pretrain.py` run."
         )
+    if cfg.latent_scale not in (None, "none", "unit"):
+        raise ValueError(f"latent_scale must be none or unit, got {cfg.latent_scale!r}.")
     if cfg.buffer.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
     autocast_context(torch.device("cpu"), cfg.autocast)  # an unknown name fails here
@@ -347,6 +375,10 @@ def run_dqn_her(cfg) -> dict:
                 f"{observation_shape}: pretrain on this env, or set env.* to match the encoder."
             )
         encoder.train()
+    latent_factor = None
+    if cfg.latent_scale == "unit" and cfg.init != "none":
+        worlds = CODECS[cfg.env.name](env_kwargs).make_env(batch_size=(256,), seed=int(cfg.seed) + 20_000)
+        latent_factor = rescale_latent(encoder, worlds.reset()["observation"])
     if not cfg.finetune:
         encoder.requires_grad_(False)
 
@@ -377,7 +409,8 @@ def run_dqn_her(cfg) -> dict:
     )
     # 3. Summary.
     summary = {k: v for k, v in out.items() if k != "history"}
-    summary.update(init=cfg.init, encoder_path=cfg.encoder_path, finetune=bool(cfg.finetune), seed=int(cfg.seed))
+    summary.update(init=cfg.init, encoder_path=cfg.encoder_path, finetune=bool(cfg.finetune), seed=int(cfg.seed),
+                   latent_factor=latent_factor)
     summary["config"] = OmegaConf.to_container(cfg, resolve=True)
     atomic_write_json(run_dir / "summary.json", summary)
     atomic_write_text(run_dir / "history.json", json.dumps(out["history"], indent=2))

@@ -140,27 +140,42 @@ class GoalReplayBuffer(HERReplayBuffer):
     def extend_episodes(self, batch: TensorDictBase) -> int:
         """Store the finished episodes of a collector batch ``[N, T]`` (or ``[T]``).
 
-        Transitions of episodes still running are kept aside and written when they end.
-        Returns the number of transitions written.
+        Transitions of episodes still running are kept aside (as views of the batch) and
+        written when they end; each episode is encoded into compact records once, when it is
+        written. Returns the number of transitions written.
         """
         if batch.ndim == 1:
             batch = batch.unsqueeze(0)
-        records = self._records(batch)
-        written = 0
         done = batch.get(("next", "done")).reshape(batch.shape)
+        self._check_not_refilled(done)
+        written = 0
         for env in range(batch.shape[0]):
-            row, row_done = records[env], done[env]
-            ends = row_done.nonzero().flatten().tolist()
+            ends = done[env].nonzero().flatten().tolist()
             start = 0
             for end in ends:
-                episode = self._pending.pop(env, []) + [row[start : end + 1]]
-                block = torch.cat(episode) if len(episode) > 1 else episode[0]
-                self.extend(block)
-                written += len(block)
+                episode = self._pending.pop(env, []) + [batch[env, start : end + 1]]
+                frames = torch.cat(episode) if len(episode) > 1 else episode[0]
+                self.extend(self._records(frames))
+                written += frames.shape[0]
                 start = end + 1
-            if start < row.shape[0]:
-                self._pending.setdefault(env, []).append(row[start:].clone())
+            if start < batch.shape[1]:
+                self._pending.setdefault(env, []).append(batch[env, start:])
         return written
+
+    def _check_not_refilled(self, done: torch.Tensor) -> None:
+        """Refuse a batch that lives in the memory of transitions still kept aside.
+
+        Those are views of earlier batches, which TorchRL's collectors allocate afresh every
+        iteration; a collector that refills one buffer (``return_same_td=True``) has already
+        overwritten them by the time its next batch arrives.
+        """
+        storage = done.untyped_storage().data_ptr()
+        for parts in self._pending.values():
+            if any(p.get(("next", "done")).untyped_storage().data_ptr() == storage for p in parts):
+                raise ValueError(
+                    "extend_episodes got a batch in the memory of an earlier one (a collector with "
+                    "return_same_td=True refills one tensordict): pass batch.clone() instead."
+                )
 
     def _records(self, batch: TensorDictBase) -> TensorDictBase:
         flat = batch.reshape(-1)
