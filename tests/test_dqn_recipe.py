@@ -52,6 +52,8 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     assert summary["init"] == "multi_step" and summary["finetune"] is False
     assert summary["env_steps"] >= 120
     assert summary["latent_factor"] is None  # latent_scale=none: the encoder as trained
+    scaled = run_dqn_her(config("init=multi_step", f"encoder_path={run}", "latent_scale=unit", f"out_dir={tmp_path / 'b'}"))
+    assert scaled["latent_factor"] > 0 and scaled["env_steps"] >= 120
 
 
 @pytest.mark.parametrize(

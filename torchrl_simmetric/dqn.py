@@ -201,7 +201,7 @@ def train_dqn_her(
     )
     loss.make_value_estimator(gamma=gamma)
     updater = FusedSoftUpdate(loss, tau=tau)  # TorchRL's SoftUpdate in one fused kernel call
-    # The fused kernel: one pass over all parameters instead of a Python loop per tensor.
+    # Fused Adam: one pass over all parameters instead of a Python loop per tensor.
     optim = torch.optim.Adam(loss.parameters(), lr=lr, fused=True)
 
     recent = deque(maxlen=100)  # success of the last 100 training episodes
@@ -358,7 +358,8 @@ def run_dqn_her(cfg) -> dict:
         raise ValueError(f"unknown env {cfg.env.name!r}: choose env= one of {sorted(CODECS)}.")
     device = resolve_device(cfg.device)
     env_kwargs = kwargs_of(cfg.env)
-    probe = CODECS[cfg.env.name](env_kwargs).make_env(seed=0)
+    codec = CODECS[cfg.env.name](env_kwargs)
+    probe = codec.make_env(seed=0)
     observation_shape = tuple(probe.observation_spec["observation"].shape[-3:])
     if cfg.init == "none":
         encoder = CoordConvEncoder(
@@ -377,7 +378,7 @@ def run_dqn_her(cfg) -> dict:
         encoder.train()
     latent_factor = None
     if cfg.latent_scale == "unit" and cfg.init != "none":
-        worlds = CODECS[cfg.env.name](env_kwargs).make_env(batch_size=(256,), seed=int(cfg.seed) + 20_000)
+        worlds = codec.make_env(batch_size=(256,), seed=int(cfg.seed) + 20_000)
         latent_factor = rescale_latent(encoder, worlds.reset()["observation"])
     if not cfg.finetune:
         encoder.requires_grad_(False)
