@@ -87,14 +87,32 @@ def bench_numpy(steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def bench_torch(batch: int, steps: int, device: str) -> tuple[float, float]:
+def bench_torch(batch: int, steps: int, device: str) -> dict[str, float]:
+    """Random actions through ``step_and_maybe_reset``; the time split into the env's own
+    ``_step`` and ``_reset`` (inside them: ``_output``, which copies the episode's fixed
+    observation planes into a fresh tensor and marks the agents, and the drawing of new
+    worlds) and the rest, which is TorchRL's work around them."""
     env = Nav2DEnv(batch_size=(batch,), device=device, seed=0)
+    spent = {"_step": 0.0, "_reset": 0.0, "draw": 0.0, "_output": 0.0}
+
+    def timed(name, fn):
+        def run(*args, **kwargs):
+            start = time.perf_counter()
+            out = fn(*args, **kwargs)
+            spent[name] += time.perf_counter() - start
+            return out
+        return run
+
+    env._step, env._reset = timed("_step", env._step), timed("_reset", env._reset)
+    env._worlds.draw = timed("draw", env._worlds.draw)
+    env._output = timed("_output", env._output)  # inside both: the observation copy + the tensordict
     td = env.reset()
     gen = torch.Generator(device=device).manual_seed(1)
     actions = torch.randint(0, 4, (steps + 50, batch), generator=gen, device=device)
     for t in range(50):  # warm-up, and lets episodes desynchronise
         td.set("action", actions[t])
         _, td = env.step_and_maybe_reset(td)
+    spent.update(dict.fromkeys(spent, 0.0))
     start = time.perf_counter()
     episodes = 0
     for t in range(50, 50 + steps):
@@ -104,24 +122,9 @@ def bench_torch(batch: int, steps: int, device: str) -> tuple[float, float]:
     if device != "cpu":
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - start
-    return batch * steps / elapsed, episodes / elapsed
-
-
-def bench_copy_floor(batch: int, steps: int, device: str) -> float:
-    """Env steps/s if a step did nothing but the two observation copies it must make with
-    TorchRL's auto-reset: a fresh [batch, 3, 20, 20] float32 tensor for the step's
-    ``("next", "observation")`` and another for the root after the partial reset (the
-    transition just recorded keeps the first, so the reset cannot write into it)."""
-    static = torch.rand(batch, 3, 20, 20, device=device)
-    for _ in range(20):
-        static.clone()
-    start = time.perf_counter()
-    for _ in range(steps):
-        static.clone()
-        static.clone()
-    if device != "cpu":
-        torch.cuda.synchronize()
-    return batch * steps / (time.perf_counter() - start)
+    per_step = {name: 1e6 * value / steps for name, value in spent.items()}
+    per_step["torchrl"] = 1e6 * elapsed / steps - per_step["_step"] - per_step["_reset"]
+    return {"rate": batch * steps / elapsed, "resets": episodes / elapsed, "us_per_step": 1e6 * elapsed / steps, **per_step}
 
 
 def main() -> None:
@@ -133,14 +136,15 @@ def main() -> None:
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
     numpy_rate = bench_numpy(args.numpy_steps)
-    torch_rate, resets = bench_torch(args.batch, args.steps, args.device)
+    res = bench_torch(args.batch, args.steps, args.device)
     print(f"numpy single env        : {numpy_rate:12,.0f} env steps/s")
-    print(f"Nav2DEnv batch {args.batch:<8d}: {torch_rate:12,.0f} env steps/s ({resets:,.0f} resets/s)")
-    print(f"speed-up                : {torch_rate / numpy_rate:12.1f} x")
-    floor = bench_copy_floor(args.batch, args.steps, args.device)
-    print(f"two obs copies per step : {floor:12,.0f} env steps/s (the memory-traffic ceiling of a step;"
-          f" the env reaches {torch_rate / floor:.0%} of it)")
-
+    print(f"Nav2DEnv batch {args.batch:<8d}: {res['rate']:12,.0f} env steps/s ({res['resets']:,.0f} resets/s)")
+    print(f"speed-up                : {res['rate'] / numpy_rate:12.1f} x")
+    print(f"one batched step        : {res['us_per_step']:8.0f} us = env _step {res['_step']:.0f} + env _reset "
+          f"{res['_reset']:.0f} + TorchRL around them {res['torchrl']:.0f}")
+    print(f"  of which new worlds    : {res['draw']:8.0f} us (layout draws + BFS path checks, in chunks)")
+    print(f"  of which _output       : {res['_output']:8.0f} us (the fresh observation tensors: one per step, a second"
+          " for the root whenever a world resets)")
 
 if __name__ == "__main__":
     main()

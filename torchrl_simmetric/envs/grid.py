@@ -49,20 +49,20 @@ def distance_planes(obstacles: torch.Tensor, source: torch.Tensor) -> tuple[torc
     frontier = torch.zeros(n, height, dtype=torch.int64, device=dev)
     frontier[rows, source[:, 0]] = column_bits[source[:, 1]]
     frontier &= free
-    reached = frontier.clone()
+    unvisited = free ^ frontier
     planes = torch.zeros(n, (height * width).bit_length(), height, dtype=torch.int64, device=dev)
     for step in range(1, height * width):
-        grown = (frontier << 1) | (frontier >> 1)  # bits pushed past column W-1 die in `free`
+        grown = (frontier << 1) | (frontier >> 1)  # bits pushed past column W-1 die in `unvisited`
         grown[:, 1:] |= frontier[:, :-1]
         grown[:, :-1] |= frontier[:, 1:]
-        frontier = grown & free & ~reached
+        frontier = grown.bitwise_and_(unvisited)
         if not bool(frontier.any()):
             break
-        reached |= frontier
+        unvisited ^= frontier
         for bit in range(step.bit_length()):
             if (step >> bit) & 1:
                 planes[:, bit] |= frontier
-    return reached, planes
+    return free ^ unvisited, planes
 
 
 def bitboard_contains(bits: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,6 @@ from torchrl_simmetric.envs.grid import (
     distance_at,
     distance_planes,
     neighbour_cells,
-    render_observation,
 )
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 
@@ -171,21 +170,37 @@ class Nav2DEnv(StatefulBatchedEnv):
 
     def _allocate_state(self) -> None:
         n, size, dev = self._num_worlds, self.grid_size, self.device
-        self._obstacles = torch.zeros(n, size, size, dtype=torch.bool, device=dev)
-        # Obstacles with a blocked border, so that a move needs no bounds check.
-        self._padded_obstacles = torch.ones(n, size + 2, size + 2, dtype=torch.bool, device=dev)
+        width = size + 2  # the grid with a blocked border, so that a move needs no bounds check
+        self._pad_width = width
+        # Agent and goal are kept as flat indices into each world's padded grid, so that a step
+        # is a handful of 1-D operations: look up the move's offset, one gather of the padded
+        # obstacle map, one ``where``.
+        self._padded = torch.ones(n, width * width, dtype=torch.bool, device=dev)
+        self._pos = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._goal_pos = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
         # The parts of the observation that stay fixed during an episode (obstacles, goal, an
         # empty agent channel), so that a step only copies it and marks the agent.
         self._static_obs = torch.full((n, 3, size, size), -1.0, device=dev)
+        # The latest emitted cells. Both are replaced, never written in place, so an output can
+        # hand them out without a copy.
         self._agent = torch.zeros(n, 2, dtype=torch.int64, device=dev)
         self._goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
-        self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
         # BFS distance to the goal as bitboards (see grid.distance_planes), for the expert: it
         # depends on the episode only, so it is computed once, when the world is drawn.
         self._reached = torch.zeros(n, size, dtype=torch.int64, device=dev)
         self._planes = torch.zeros(n, (size * size).bit_length(), size, dtype=torch.int64, device=dev)
         self._started = torch.zeros(n, dtype=torch.bool, device=dev)
-        self._deltas = torch.tensor(ACTION_DELTAS, dtype=torch.int64, device=dev)
+        self._all_started = False
+        # Lookup tables from a padded index: its (row, col) cell and its index in one channel
+        # of the observation; per-world offsets into the flattened state.
+        local = torch.arange(width * width, device=dev)
+        rows, cols = local // width - 1, local % width - 1
+        self._cell_of = torch.stack((rows, cols), -1)
+        self._obs_index_of = rows * size + cols
+        self._pad_base = torch.arange(n, device=dev) * (width * width)
+        self._obs_base = torch.arange(n, device=dev) * (3 * size * size) + size * size  # agent channel
+        self._offsets = torch.tensor([dr * width + dc for dr, dc in ACTION_DELTAS], dtype=torch.int64, device=dev)
         self._all_actions = torch.arange(NUM_ACTIONS, device=dev).expand(n, NUM_ACTIONS)
         self._last_observation = None  # the latest emitted observation (kept alive, see _is_current)
 
@@ -197,44 +212,53 @@ class Nav2DEnv(StatefulBatchedEnv):
         self._worlds.clear()  # worlds drawn under the old seed must not leak into the new one
 
     # ------------------------------------------------------------------ reset / step
+    def _padded_index(self, cells: torch.Tensor) -> torch.Tensor:
+        return (cells[:, 0] + 1) * self._pad_width + cells[:, 1] + 1
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        mask = None
+        n, size, dev = self._num_worlds, self.grid_size, self.device
+        idx = None
         if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(self._num_worlds).to(self.device)
-        idx = torch.arange(self._num_worlds, device=self.device)
-        if mask is not None:
-            idx = idx[mask]
-        if len(idx):
-            obstacles, start, goal, reached, planes = self._worlds.take(len(idx))
-            self._reached[idx] = reached
-            self._planes[idx] = planes
-            self._obstacles[idx] = obstacles
-            self._padded_obstacles[idx, 1:-1, 1:-1] = obstacles
-            self._static_obs[idx] = render_observation(obstacles, start, goal)
-            self._static_obs[idx, 1] = -1.0
-            self._agent[idx] = start
-            self._goal[idx] = goal
-            self._steps[idx] = 0
-            self._started[idx] = True
-        flags = torch.zeros(self._num_worlds, 1, dtype=torch.bool, device=self.device)
+            mask = tensordict.get("_reset").reshape(n).to(dev)
+            if not bool(mask.all()):
+                idx = mask.nonzero().squeeze(-1)
+        k = n if idx is None else len(idx)
+        if k:
+            obstacles, start, goal, reached, planes = self._worlds.take(k)
+            static = torch.full((k, 3, size * size), -1.0, device=dev)
+            static[:, 0].masked_fill_(obstacles.reshape(k, size * size), 1.0)
+            goal_flat = goal[:, 0] * size + goal[:, 1]
+            static.view(-1).index_fill_(0, goal_flat + torch.arange(k, device=dev) * (3 * size * size) + 2 * size * size, 1.0)
+            padded = torch.nn.functional.pad(obstacles, (1, 1, 1, 1), value=True).reshape(k, -1)
+            if idx is None:
+                self._goal = goal.clone()
+                idx = torch.arange(n, device=dev)
+            else:
+                self._goal = self._goal.index_copy(0, idx, goal)
+            self._static_obs.index_copy_(0, idx, static.view(k, 3, size, size))
+            self._padded.index_copy_(0, idx, padded)
+            self._reached.index_copy_(0, idx, reached)
+            self._planes.index_copy_(0, idx, planes)
+            self._pos.index_copy_(0, idx, self._padded_index(start))
+            self._goal_pos.index_copy_(0, idx, self._padded_index(goal))
+            self._steps.index_fill_(0, idx, 0)
+            if not self._all_started:
+                self._started.index_fill_(0, idx, True)
+                self._all_started = bool(self._started.all())
+        flags = torch.zeros(n, 1, dtype=torch.bool, device=dev)
         return self._output(done=flags, terminated=flags.clone(), truncated=flags.clone())
 
     def _output(self, **entries) -> TensorDictBase:
         """The env's current worlds as a tensordict (plus ``entries``)."""
-        size, n = self.grid_size, self._num_worlds
         obs = self._static_obs.clone()
-        flat = (self._agent[:, 0] * size + self._agent[:, 1]).unsqueeze(-1)
-        obs.view(n, 3, size * size)[:, 1].scatter_(1, flat, 1.0)
+        obs.view(-1).index_fill_(0, self._obs_index_of.index_select(0, self._pos) + self._obs_base, 1.0)
+        self._agent = self._cell_of.index_select(0, self._pos)
         self._last_observation = obs
-        entries.update(
-            observation=obs, achieved_goal=self._agent.clone(), desired_goal=self._goal.clone()
-        )
+        entries.update(observation=obs, achieved_goal=self._agent, desired_goal=self._goal)
         shape = self.batch_size
-        return TensorDict(
-            {k: v.reshape(*shape, *v.shape[1:]) for k, v in entries.items()},
-            batch_size=shape,
-            device=self.device,
-        )
+        if not len(shape):
+            entries = {key: value.reshape(value.shape[1:]) for key, value in entries.items()}
+        return TensorDict(entries, batch_size=shape, device=self.device)
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
         if action is None:
@@ -247,37 +271,37 @@ class Nav2DEnv(StatefulBatchedEnv):
         if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
             raise TypeError(f"action must be an integer tensor, got {action.dtype}: cast it with .long().")
         action = action.reshape(self._num_worlds).to(self.device, torch.int64)
-        if bool(((action < 0) | (action >= self.NUM_ACTIONS)).any()):
+        # x & -4 is non-zero exactly when x lies outside [0, 4) (NUM_ACTIONS is a power of two).
+        if bool(action.bitwise_and(-self.NUM_ACTIONS).any()):
             bad = action[(action < 0) | (action >= self.NUM_ACTIONS)][:5].tolist()
             raise ValueError(f"actions must lie in [0, {self.NUM_ACTIONS}), got {bad}.")
         return action
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if not bool(self._started.all()):
+        if not self._all_started:
             raise RuntimeError("Nav2DEnv.step called before reset: call env.reset() first.")
         action = self._check_action(tensordict.get("action", None))
-        self._agent = self._move(action)
+        self._pos = pos = self._moved(action)
         self._steps += 1
-        terminated = (self._agent == self._goal).all(-1)
-        truncated = (self._steps >= self.max_steps) & ~terminated
-        reward = terminated.to(torch.float32) - 1.0
+        terminated = pos == self._goal_pos
+        done = terminated | (self._steps >= self.max_steps)
         return self._output(
-            reward=reward.unsqueeze(-1),
-            done=(terminated | truncated).unsqueeze(-1),
+            reward=(terminated.to(torch.float32) - 1.0).unsqueeze(-1),
+            done=done.unsqueeze(-1),
             terminated=terminated.unsqueeze(-1),
-            truncated=truncated.unsqueeze(-1),
+            truncated=(done ^ terminated).unsqueeze(-1),
         )
 
-    def _move(self, action: torch.Tensor) -> torch.Tensor:
-        """Cells reached by ``action`` (int64 ``[N]`` or ``[N, K]``) from the agents' cells:
-        :func:`~torchrl_simmetric.envs.grid.move` for the env's own worlds, through the padded
-        obstacle map (one gather instead of bounds checks)."""
-        agent = self._agent if action.dim() == 1 else self._agent.unsqueeze(1)
-        target = agent + self._deltas[action]
-        padded = self._padded_obstacles.view(self._num_worlds, -1)
-        flat = (target[..., 0] + 1) * (self.grid_size + 2) + target[..., 1] + 1
-        blocked = padded.gather(1, flat.view(self._num_worlds, -1)).view(flat.shape)
-        return torch.where(blocked.unsqueeze(-1), agent, target)
+    def _moved(self, action: torch.Tensor) -> torch.Tensor:
+        """Padded indices reached by ``action`` (int64 ``[N]`` or ``[N, K]``) from the agents'
+        cells, by the rules of :func:`~torchrl_simmetric.envs.grid.move`: one gather of the
+        padded obstacle map instead of bounds checks."""
+        pos, base = self._pos, self._pad_base
+        if action.dim() == 2:
+            pos, base = pos.unsqueeze(1), base.unsqueeze(1)
+        target = pos + self._offsets.index_select(0, action.reshape(-1)).view(action.shape)
+        blocked = self._padded.view(-1).take(target + base)
+        return torch.where(blocked, pos, target)
 
     # ------------------------------------------------------------------ expert
     def _is_current(self, observation: torch.Tensor, goal: torch.Tensor) -> bool:
@@ -319,7 +343,7 @@ class Nav2DEnv(StatefulBatchedEnv):
         goal = tensordict.get("desired_goal").reshape(-1, 2).to(self.device, torch.int64)
         if self._is_current(obs, goal):
             reached, planes = self._reached, self._planes
-            nxt = self._move(self._all_actions) if torch.equal(agent, self._agent) else None
+            nxt = self._cell_of[self._moved(self._all_actions)] if torch.equal(agent, self._agent) else None
         else:
             reached, planes, nxt = None, None, None
         if nxt is None:
