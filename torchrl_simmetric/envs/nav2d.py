@@ -182,9 +182,6 @@ class Nav2DEnv(StatefulBatchedEnv):
         # The parts of the observation that stay fixed during an episode (obstacles, goal, an
         # empty agent channel), so that a step only copies it and marks the agent.
         self._static_obs = torch.full((n, 3, size, size), -1.0, device=dev)
-        # The latest emitted cells. Both are replaced, never written in place, so an output can
-        # hand them out without a copy.
-        self._agent = torch.zeros(n, 2, dtype=torch.int64, device=dev)
         self._goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
         # BFS distance to the goal as bitboards (see grid.distance_planes), for the expert: it
         # depends on the episode only, so it is computed once, when the world is drawn.
@@ -231,10 +228,8 @@ class Nav2DEnv(StatefulBatchedEnv):
             static.view(-1).index_fill_(0, goal_flat + torch.arange(k, device=dev) * (3 * size * size) + 2 * size * size, 1.0)
             padded = torch.nn.functional.pad(obstacles, (1, 1, 1, 1), value=True).reshape(k, -1)
             if idx is None:
-                self._goal = goal.clone()
                 idx = torch.arange(n, device=dev)
-            else:
-                self._goal = self._goal.index_copy(0, idx, goal)
+            self._goal.index_copy_(0, idx, goal)
             self._static_obs.index_copy_(0, idx, static.view(k, 3, size, size))
             self._padded.index_copy_(0, idx, padded)
             self._reached.index_copy_(0, idx, reached)
@@ -252,9 +247,10 @@ class Nav2DEnv(StatefulBatchedEnv):
         """The env's current worlds as a tensordict (plus ``entries``)."""
         obs = self._static_obs.clone()
         obs.view(-1).index_fill_(0, self._obs_index_of.index_select(0, self._pos) + self._obs_base, 1.0)
-        self._agent = self._cell_of.index_select(0, self._pos)
         self._last_observation = obs
-        entries.update(observation=obs, achieved_goal=self._agent, desired_goal=self._goal)
+        entries.update(
+            observation=obs, achieved_goal=self._cell_of.index_select(0, self._pos), desired_goal=self._goal.clone()
+        )
         shape = self.batch_size
         if not len(shape):
             entries = {key: value.reshape(value.shape[1:]) for key, value in entries.items()}
@@ -343,7 +339,7 @@ class Nav2DEnv(StatefulBatchedEnv):
         goal = tensordict.get("desired_goal").reshape(-1, 2).to(self.device, torch.int64)
         if self._is_current(obs, goal):
             reached, planes = self._reached, self._planes
-            nxt = self._cell_of[self._moved(self._all_actions)] if torch.equal(agent, self._agent) else None
+            nxt = self._cell_of[self._moved(self._all_actions)] if torch.equal(agent, self._cell_of.index_select(0, self._pos)) else None
         else:
             reached, planes, nxt = None, None, None
         if nxt is None:
