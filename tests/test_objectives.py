@@ -198,11 +198,19 @@ def test_set_keys_and_bad_options():
         ({"transition": "stochastic"}, "transition must be one of"),
         ({"base_scale": "std"}, "base_scale must be one of"),
         ({"gamma": 1.0}, "gamma must lie in"),
+        ({"gamma": 0.0}, "gamma must lie in"),
     ]:
         with pytest.raises(ValueError, match=match):
             make_metric_loss(**kwargs)
     with pytest.raises(ValueError, match="exactly one of base_encoder"):
         RecursiveMetricLoss(nn.Linear(OBS, D), ForwardModel(D, A), num_actions=A)
+    small = dict(latent_dim=D, hidden_channels=(4,), kernel_sizes=(3, 3), pool_after=(1, 1))
+    with pytest.raises(ValueError, match=r"base encoder was built for observations of shape \(3, 10, 10\)"):
+        RecursiveMetricLoss(CoordConvEncoder((3, 8, 8), **small), ForwardModel(D, A), num_actions=A,
+                            base_encoder=CoordConvEncoder((3, 10, 10), **small))
+    for tau in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="tau must lie in"):
+            FusedSoftUpdate(loss, tau=tau)
 
 
 def test_inverse_dynamics_loss_learns_actions_of_a_toy_mdp():
@@ -256,3 +264,9 @@ def test_coordconv_encoder_shapes_and_errors():
     assert not torch.allclose(enc(a), enc(b))
     with pytest.raises(ValueError, match="built for observations of shape"):
         enc(torch.zeros(1, 3, 8, 8))
+    with pytest.raises(TypeError, match="float32 observations"):
+        enc(torch.zeros(1, 3, 20, 20, dtype=torch.float64))
+    with pytest.raises(TypeError, match="float32 observations"):
+        enc(torch.zeros(1, 3, 20, 20, dtype=torch.int64))
+    frames = torch.randint(0, 256, (2, 3, 20, 20), dtype=torch.uint8)  # RGB frames are scaled to [0, 1]
+    assert torch.allclose(enc(frames), enc(frames.float() / 255))

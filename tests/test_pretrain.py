@@ -82,3 +82,56 @@ def test_bad_input_is_refused_before_training(tmp_path, dataset):
         load_encoder(tmp_path / "nothing", "multi_step")
     with pytest.raises(ValueError, match="kind must be one of"):
         load_encoder(tmp_path / "r", "both")
+
+
+def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
+    out = tmp_path / "never"
+    for override, match in [
+        ("multi_step.gamma=1.0", "multi_step.gamma must lie in"),
+        ("multi_step.gamma=0", "multi_step.gamma must lie in"),
+        ("multi_step.tau=0", "multi_step.tau must lie in"),
+        ("multi_step.tau=1.5", "multi_step.tau must lie in"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            run_pretraining(config(override, f"out_dir={out}"))
+    with pytest.raises(FileNotFoundError, match="holds no run to continue"):
+        run_pretraining(config(f"dataset={dataset}", f"out_dir={out}", "resume=true"))
+    assert not out.exists()
+    with pytest.raises(ValueError, match="holds nav2d transitions but env=point_mass"):
+        run_pretraining(config(f"dataset={dataset}", "env=point_mass", f"out_dir={tmp_path / 'pm'}"))
+
+
+class _Quadratic(torch.nn.Module):
+    """loss_a = (w * x)^2 summed, loss_b = |w| summed: finite until the data holds a NaN."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.ones(3))
+
+    def forward(self, batch):
+        from tensordict import TensorDict
+
+        return TensorDict(loss_a=((self.w * batch["x"]) ** 2).sum(), loss_b=self.w.abs().sum())
+
+
+def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_checkpoint(tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_simmetric.training import Stage, train_stage
+
+    calls = []
+
+    def sample():
+        calls.append(None)
+        x = torch.full((3,), float("nan")) if len(calls) == 7 else torch.ones(3)
+        return TensorDict(x=x)
+
+    module = _Quadratic()
+    stage = Stage("toy", module, {"sgd": torch.optim.SGD(module.parameters(), lr=0.01)}, sample, total_steps=20)
+    path = tmp_path / "toy.pt"
+    with pytest.raises(FloatingPointError, match=r"toy: loss_a became NaN or inf at step 7.*last good checkpoint \(step 5\)"):
+        train_stage(stage, device=torch.device("cpu"), checkpoint_path=path, log_every=5, checkpoint_every=5, progress=False)
+    assert len(calls) == 10  # noticed at the next logging step, not later
+    saved = torch.load(path, weights_only=False)
+    assert saved["step"] == 5 and torch.isfinite(saved["loss_module"]["w"]).all()
+    assert not torch.isfinite(module.w).all()  # the NaN did reach the parameters: the checkpoint is what is left

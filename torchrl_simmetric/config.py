@@ -33,9 +33,10 @@ def to_yaml(cfg: DictConfig) -> str:
     return OmegaConf.to_yaml(cfg, resolve=True)
 
 
-def open_run_dir(cfg: DictConfig):
+def open_run_dir(cfg: DictConfig, *, resume_needs_run: bool = False):
     """The recipe's ``out_dir``, created, with the resolved config written into it. A folder
-    that already holds a run is refused unless ``cfg.resume``."""
+    that already holds a run is refused unless ``cfg.resume``; with ``resume_needs_run``,
+    ``resume=true`` on a folder that holds no run (no ``config.yaml``) is refused too."""
     from pathlib import Path
 
     from torchrl_simmetric.utils import atomic_write_text
@@ -44,6 +45,11 @@ def open_run_dir(cfg: DictConfig):
     if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
         raise FileExistsError(
             f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
+        )
+    if cfg.resume and resume_needs_run and not (run_dir / "config.yaml").exists():
+        raise FileNotFoundError(
+            f"resume=true, but {run_dir} holds no run to continue (no config.yaml, no checkpoints): check "
+            "out_dir, or drop resume=true to start a new run there."
         )
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))

@@ -10,6 +10,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torch import nn
 from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.config import collect_from_config, open_run_dir, resolve_device
@@ -19,7 +20,10 @@ from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, R
 from torchrl_simmetric.training import Stage, train_stage
 from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
-__all__ = ["ENCODER_KINDS", "load_encoder", "run_pretraining", "save_encoder"]
+__all__ = [
+    "ENCODER_KINDS", "build_encoder", "load_encoder", "multi_step_stage", "run_pretraining", "save_encoder",
+    "single_step_stage",
+]
 
 ENCODER_KINDS = ("single_step", "multi_step")
 ENCODER_FORMAT = "torchrl_simmetric.encoder/1"
@@ -71,7 +75,8 @@ def load_encoder(
     return encoder.to(device).eval()
 
 
-def _build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
+def build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
+    """The CoordConv encoder of an ``encoder`` config group for ``observation_shape``."""
     return CoordConvEncoder(
         observation_shape,
         latent_dim=int(cfg.latent_dim),
@@ -98,12 +103,58 @@ def _dataset(cfg: DictConfig, run_dir: Path, device) -> Path:
     """The dataset folder: ``cfg.dataset``, or one collected into the run folder."""
     if cfg.dataset:
         path = Path(cfg.dataset)
-        load_dataset_meta(path)  # fails early, with the fix, on a bad folder
+        meta = load_dataset_meta(path)  # fails early, with the fix, on a bad folder
+        if meta["env"]["name"] != cfg.env.name:
+            raise ValueError(
+                f"the dataset at {path} holds {meta['env']['name']} transitions but env={cfg.env.name}: pass "
+                f"env={meta['env']['name']} (the encoder config follows the env), or a {cfg.env.name} dataset."
+            )
         return path
     path = run_dir / "dataset"
     if not (path / "meta.json").exists():
         collect_from_config(cfg, path, overwrite=True, device=device)
     return path
+
+
+def single_step_stage(cfg: DictConfig, psi: CoordConvEncoder, num_actions: int, sample) -> Stage:
+    """The single-step stage of ``cfg`` (inverse dynamics, eq. 5) training ``psi``."""
+    ss = cfg.single_step
+    device = next(psi.parameters()).device
+    head = InverseDynamicsHead(psi.latent_dim, num_actions).to(device)
+    forward = ForwardModel(psi.latent_dim, num_actions).to(device) if float(ss.forward_coef) > 0 else None
+    loss = InverseDynamicsLoss(psi, head, forward_model=forward, forward_coef=float(ss.forward_coef))
+    return Stage("single_step", loss, {"adam": torch.optim.Adam(loss.parameters(), lr=float(ss.lr))}, sample, int(ss.steps))
+
+
+def multi_step_stage(cfg: DictConfig, phi: CoordConvEncoder, psi: nn.Module, num_actions: int, sample) -> Stage:
+    """The multi-step stage of ``cfg`` (the recursive metric, eqs. 2-4 and Algorithm 1)
+    training ``phi`` on the frozen base encoder ``psi``."""
+    ms = cfg.multi_step
+    device = next(phi.parameters()).device
+    gaussian = ms.transition == "gaussian"
+    forward_model = (GaussianForwardModel if gaussian else ForwardModel)(phi.latent_dim, num_actions).to(device)
+    loss = RecursiveMetricLoss(
+        phi, forward_model, base_encoder=psi, num_actions=num_actions, gamma=float(ms.gamma),
+        action_reduction=ms.action_reduction, pairs=ms.pairs, distance_loss=ms.distance_loss,
+        transition=ms.transition, base_scale=ms.base_scale,
+    )
+    optimizers = {
+        "encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr)),
+        "forward_model": torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr)),
+    }
+    return Stage("multi_step", loss, optimizers, sample, int(ms.steps), updater=FusedSoftUpdate(loss, tau=float(ms.tau)))
+
+
+def _check_settings(cfg: DictConfig) -> None:
+    """Refuse settings that cannot train, before any data is collected."""
+    ms = cfg.multi_step
+    if not 0.0 < float(ms.gamma) < 1.0:
+        raise ValueError(f"multi_step.gamma must lie in (0, 1), got {ms.gamma} (the paper uses 0.75).")
+    if not 0.0 < float(ms.tau) <= 1.0:
+        raise ValueError(f"multi_step.tau must lie in (0, 1], got {ms.tau} (the paper uses 0.005).")
+    for name in ("single_step", "multi_step"):
+        if int(cfg[name].steps) < 1 or not float(cfg[name].lr) > 0:
+            raise ValueError(f"{name}.steps must be >= 1 and {name}.lr > 0, got {cfg[name].steps} and {cfg[name].lr}.")
 
 
 def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
@@ -113,7 +164,8 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     """
     started = time.perf_counter()
     device = resolve_device(cfg.device)
-    run_dir = open_run_dir(cfg)
+    _check_settings(cfg)
+    run_dir = open_run_dir(cfg, resume_needs_run=True)
     torch.manual_seed(int(cfg.seed))
 
     # 1. Offline data (collected first when no dataset is given).
@@ -133,40 +185,21 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
 
     # 2. Single-step encoder psi: inverse dynamics (eq. 5).
     ss = cfg.single_step
-    psi = _build_encoder(observation_shape, cfg.encoder).to(device)
+    psi = build_encoder(observation_shape, cfg.encoder).to(device)
     psi_path = run_dir / "single_step_encoder.pt"
     if cfg.resume and psi_path.exists():
         psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
         summary["single_step"] = json.loads((run_dir / "single_step_summary.json").read_text())
     else:
-        head = InverseDynamicsHead(psi.latent_dim, num_actions).to(device)
-        forward = ForwardModel(psi.latent_dim, num_actions).to(device) if float(ss.forward_coef) > 0 else None
-        loss = InverseDynamicsLoss(psi, head, forward_model=forward, forward_coef=float(ss.forward_coef))
-        stage = Stage(
-            "single_step", loss, {"adam": torch.optim.Adam(loss.parameters(), lr=float(ss.lr))},
-            rb.sample, int(ss.steps),
-        )
+        stage = single_step_stage(cfg, psi, num_actions, rb.sample)
         summary["single_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "single_step.pt", **common)
         save_encoder(psi, psi_path, kind="single_step", env=env_record)
         atomic_write_json(run_dir / "single_step_summary.json", summary["single_step"])
 
     # 3. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
-    ms = cfg.multi_step
     psi.eval().requires_grad_(False)
-    phi = _build_encoder(observation_shape, cfg.encoder).to(device)
-    gaussian = ms.transition == "gaussian"
-    forward_model = (GaussianForwardModel if gaussian else ForwardModel)(phi.latent_dim, num_actions).to(device)
-    loss = RecursiveMetricLoss(
-        phi, forward_model, base_encoder=psi, num_actions=num_actions, gamma=float(ms.gamma),
-        action_reduction=ms.action_reduction, pairs=ms.pairs, distance_loss=ms.distance_loss,
-        transition=ms.transition, base_scale=ms.base_scale,
-    )
-    updater = FusedSoftUpdate(loss, tau=float(ms.tau))
-    optimizers = {
-        "encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr)),
-        "forward_model": torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr)),
-    }
-    stage = Stage("multi_step", loss, optimizers, rb.sample, int(ms.steps), updater=updater)
+    phi = build_encoder(observation_shape, cfg.encoder).to(device)
+    stage = multi_step_stage(cfg, phi, psi, num_actions, rb.sample)
     summary["multi_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "multi_step.pt", **common)
     save_encoder(phi, run_dir / "multi_step_encoder.pt", kind="multi_step", env=env_record)
 

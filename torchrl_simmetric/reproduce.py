@@ -50,7 +50,8 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
     # 1-2. Data and the two encoders (resumable: a finished stage is skipped).
     if not (pretrain_dir / "summary.json").exists():
         _run([sys.executable, str(RECIPES / "pretrain.py"), *common, f"seed={cfg.seed}",
-              f"out_dir={pretrain_dir}", "resume=true", f"progress={cfg.progress}",
+              f"out_dir={pretrain_dir}", f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
+              f"progress={cfg.progress}",
               *list(cfg.pretrain_overrides)])
 
     # 3. DQN+HER for every init x seed, one Hydra multirun (resume=true: rerunning the command

@@ -88,6 +88,10 @@ def train_stage(
     With ``resume`` and an existing checkpoint, the loss module, optimisers and RNG state are
     restored and training continues from the checkpointed step, so an interrupted run and an
     uninterrupted one take the same gradient steps.
+
+    A loss term that becomes NaN or inf stops the stage with a ``FloatingPointError`` naming the
+    first such step and term; it is noticed at the next logging or checkpoint step (the
+    losses are only read back from the device then), and no checkpoint is written after it.
     """
     checkpoint_path = Path(checkpoint_path)
     start_step = 0
@@ -111,10 +115,29 @@ def train_stage(
         total=stage.total_steps, initial=start_step, desc=stage.name, unit="step",
         disable=not progress, dynamic_ncols=True,
     )
-    sums: dict[str, float] = {}
+    # Everything a step records stays on the device: the sums of the outputs, and the first
+    # step whose loss terms were not finite (0: none yet) with the terms that were not. The
+    # host reads them only when it logs or checkpoints, so a GPU never waits on it per step.
+    sums: dict[str, torch.Tensor] = {}
+    loss_keys: list[str] = []
+    first_bad = torch.zeros((), dtype=torch.int64, device=device)
+    bad_terms = None
+    last_saved = start_step or None  # the step of the checkpoint on disk, if this run has one
     count = 0
     started = time.perf_counter()
     step = start_step
+
+    def check_finite() -> None:
+        bad_step = int(first_bad)
+        if bad_step:
+            names = [key for key, bad in zip(loss_keys, bad_terms.tolist()) if bad]
+            kept = (f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}"
+                    if last_saved is not None else "no checkpoint had been written yet")
+            raise FloatingPointError(
+                f"{stage.name}: {', '.join(names)} became NaN or inf at step {bad_step}; training stopped and "
+                f"{kept}. Lower the learning rate, or turn autocast off, and resume=true from it."
+            )
+
     try:
         for step in range(start_step + 1, stage.total_steps + 1):
             batch = stage.sample()
@@ -122,17 +145,26 @@ def train_stage(
                 out = stage.loss_module(batch)
             for opt in stage.optimizers.values():
                 opt.zero_grad(set_to_none=True)
-            total = sum(value for key, value in out.items() if key.startswith("loss_"))
+            if not loss_keys:
+                loss_keys = [key for key in out.keys() if key.startswith("loss_")]
+            total = sum(out[key] for key in loss_keys)
             total.backward()
             for opt in stage.optimizers.values():
                 opt.step()
             if stage.updater is not None:
                 stage.updater.step()
+            terms = torch.stack([out[key].detach().float() for key in loss_keys])
+            bad = ~torch.isfinite(terms)
+            newly = bad.any() & (first_bad == 0)
+            first_bad = torch.where(newly, step, first_bad)
+            bad_terms = bad if bad_terms is None else torch.where(newly, bad, bad_terms)
             for key, value in out.items():
-                sums[key] = sums.get(key, 0.0) + float(value.detach())
+                value = value.detach().float()
+                sums[key] = sums[key] + value if key in sums else value
             count += 1
             if step % log_every == 0 or step == stage.total_steps:
-                metrics = {key: value / count for key, value in sums.items()}
+                check_finite()
+                metrics = {key: float(value) / count for key, value in sums.items()}
                 metrics["steps_per_s"] = count / max(time.perf_counter() - started, 1e-9)
                 if logger is not None:
                     for key, value in metrics.items():
@@ -140,7 +172,9 @@ def train_stage(
                 bar.set_postfix({k: f"{v:.4g}" for k, v in metrics.items() if k != "steps_per_s"})
                 sums, count, started = {}, 0, time.perf_counter()
             if step % checkpoint_every == 0 or step == stage.total_steps:
+                check_finite()  # a checkpoint is only ever written from finite losses
                 atomic_save(_checkpoint(stage, step, metrics), checkpoint_path)
+                last_saved = step
             bar.update(1)
     finally:
         bar.close()

@@ -100,8 +100,13 @@ class CoordConvEncoder(nn.Module):
                 f"{tuple(observation.shape[-3:])}: rebuild it from this env's observation spec."
             )
         batch = observation.shape[:-3]
-        if not observation.is_floating_point():  # uint8 images (the point mass): scale to [0, 1]
+        if observation.dtype == torch.uint8:  # the point mass's RGB frames: scale to [0, 1]
             observation = observation.float() / 255.0
+        elif observation.dtype not in (torch.float32, torch.bfloat16, torch.float16):
+            raise TypeError(
+                f"the encoder takes float32 observations (or uint8 RGB frames), got {observation.dtype}: "
+                "convert them with .float()."
+            )
         x = observation.reshape(-1, *self.observation_shape)
         coords = self.coords.to(x.dtype).expand(x.shape[0], -1, -1, -1)
         x = torch.cat((x, coords), 1)

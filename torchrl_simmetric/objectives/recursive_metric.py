@@ -111,8 +111,15 @@ class RecursiveMetricLoss(TransitionLoss):
                 "pass exactly one of base_encoder (C = l1 distance of a frozen encoder, the paper) "
                 "or base_distance (a callable returning C for the batch)."
             )
-        if not 0.0 <= float(gamma) < 1.0:
-            raise ValueError(f"gamma must lie in [0, 1), got {gamma!r}.")
+        if not 0.0 < float(gamma) < 1.0:
+            raise ValueError(f"gamma must lie in (0, 1), got {gamma!r} (the paper uses 0.75).")
+        base_shape = getattr(base_encoder, "observation_shape", None)
+        shape = getattr(encoder, "observation_shape", None)
+        if base_shape is not None and shape is not None and tuple(base_shape) != tuple(shape):
+            raise ValueError(
+                f"the base encoder was built for observations of shape {tuple(base_shape)} but the encoder "
+                f"for {tuple(shape)}: train psi on the same env (and image size) as phi."
+            )
         if not isinstance(num_actions, int) or num_actions < 1:
             raise ValueError(f"num_actions must be a positive int, got {num_actions!r}.")
         if not callable(action_reduction):

@@ -19,6 +19,11 @@ class FusedSoftUpdate(SoftUpdate):
     need a new updater.
     """
 
+    def __init__(self, loss_module, *, eps: float | None = None, tau: float | None = None):
+        if tau is not None and not 0.0 < float(tau) <= 1.0:
+            raise ValueError(f"tau must lie in (0, 1], got {tau!r} (the paper uses 0.005; 1 copies the weights).")
+        super().__init__(loss_module, eps=eps, tau=tau)
+
     def init_(self) -> None:
         super().init_()
         # init_ keeps matching keys in _sources and _targets (the latter prefixed "target_").
