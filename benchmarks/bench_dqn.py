@@ -5,7 +5,8 @@ rest goes. float32 and bf16 autocast (encoder only) are measured side by side in
     python benchmarks/bench_dqn.py [--steps 1000] [--grid 10] [--obstacles 5] [--num-envs 1 4]
 
 The network is the paper's CoordConv encoder (latent 128) plus the 256-unit Q head; the
-buffer is the HER buffer of the recipe (relabelling and rendering at sample time).
+buffer is the HER buffer of the recipe (relabelling and rendering at sample time). The 256
+warm-up steps that fill the buffer before the first update are run but not counted.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import torch
 from torchrl_simmetric.dqn import train_dqn_her
 from torchrl_simmetric.modules import CoordConvEncoder
 
-PARTS = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update")
+PARTS = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "bookkeeping")
 
 
 def measure(args, num_envs: int, autocast: str | None) -> dict:
@@ -33,8 +34,11 @@ def measure(args, num_envs: int, autocast: str | None) -> dict:
         steps_per_batch=args.steps_per_batch, warmup_steps=warmup, eval_every=10**9, eval_episodes=1,
         autocast=autocast, timings=timings,
     )
-    timings["env_steps"] = out["env_steps"]
-    return timings
+    # Only the steps with updates count: the warm-up steps before them only collect.
+    warm = timings.pop("warmup")
+    steady = {key: value - warm.get(key, 0.0) for key, value in timings.items()}
+    steady["env_steps"] = out["env_steps"] - warm["env_steps"]
+    return steady
 
 
 def main() -> None:
@@ -64,7 +68,8 @@ def main() -> None:
                 + " ".join(f"{per_step[p]:>10.2f} ms" for p in PARTS),
                 flush=True,
             )
-    print("(per part: ms per env step; 'outside net' = 1 - (Q-network forward + backward) / total)")
+    print("(steps after the warm-up only, each with one update; per part: ms per env step; "
+          "'outside net' = 1 - (Q-network forward + backward) / total)")
 
 
 if __name__ == "__main__":

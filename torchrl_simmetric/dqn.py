@@ -173,9 +173,11 @@ def train_dqn_her(
     With a ``timings`` dict, seconds are accumulated into it per part of the loop (for
     ``benchmarks/bench_dqn.py``): ``collect`` (env steps + acting), ``buffer_write``,
     ``sample`` (relabelling + rendering), ``loss`` (DQNLoss forward), ``backward``,
-    ``optimizer``, ``target_update``, ``evaluation``, ``total``, and
-    ``network_forward``: the Q-network's forward passes wherever they run (inside
-    ``collect``, ``loss`` and ``evaluation``).
+    ``optimizer``, ``target_update``, ``evaluation``, ``bookkeeping`` (episode statistics),
+    ``total``, and ``network_forward``: the Q-network's forward passes wherever they run
+    (inside ``collect``, ``loss`` and ``evaluation``). ``timings["warmup"]`` holds the same
+    figures as they stood when the first update was due (after the warm-up steps, which
+    only collect), plus ``env_steps``.
     """
     device = torch.device(device)
     torch.manual_seed(seed)
@@ -285,14 +287,21 @@ def train_dqn_her(
         with clock("buffer_write"):
             if rb.extend_episodes(batch):
                 drawn_ahead.clear()
-        done = batch.get(("next", "done")).reshape(num_envs, -1).cpu()
-        reward = batch.get(("next", "reward")).reshape(num_envs, -1).cpu()
-        recent.extend(batch.get(("next", "terminated")).reshape(num_envs, -1)[done.to(device)].tolist())
-        for t in range(done.shape[1]):
-            running_return += reward[:, t]
-            returns.extend(running_return[done[:, t]].tolist())
-            running_return[done[:, t]] = 0.0
+        with clock("bookkeeping"):
+            done = batch.get(("next", "done")).reshape(num_envs, -1).cpu()
+            reward = batch.get(("next", "reward")).reshape(num_envs, -1).cpu()
+            if not bool(done.any()):  # the common case: only the returns of running episodes grow
+                running_return += reward.sum(1)
+            else:
+                recent.extend(batch.get(("next", "terminated")).reshape(num_envs, -1)[done.to(device)].tolist())
+                for t in range(done.shape[1]):
+                    running_return += reward[:, t]
+                    returns.extend(running_return[done[:, t]].tolist())
+                    running_return[done[:, t]] = 0.0
         if len(rb) >= warmup_steps:
+            if timings is not None and "warmup" not in timings:
+                # What the steps without updates cost, so that a benchmark can leave them out.
+                timings["warmup"] = {**timings, "total": time.perf_counter() - started, "env_steps": steps}
             updates_due += frames * updates_per_step
             while updates_due >= 1:
                 last_loss = update(next_minibatch())
