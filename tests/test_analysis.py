@@ -1,5 +1,6 @@
 import math
 
+import pytest
 import torch
 from torch import nn
 
@@ -60,3 +61,13 @@ def test_corridor_distances_separate_outside_from_blocking():
     # ...while one that sees the whole map is moved by both, equally per obstacle.
     full = corridor_distances(ObstacleChannel(), obstacles, agent, block)
     assert full["outside"] == 2.0 and full["ratio"] == 1.0 and full["resampled_outside"] > 0
+
+
+def test_latent_spread_is_the_mean_per_dimension_std():
+    from torchrl_simmetric.analysis import latent_spread
+
+    encoder = nn.Linear(2, 2, bias=False)
+    with torch.no_grad():
+        encoder.weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 3.0]]))
+    # Latents [[0, 0], [2, 6]]: per-dimension (unbiased) std sqrt(2) and sqrt(18), mean 2 sqrt(2).
+    assert latent_spread(encoder, torch.tensor([[0.0, 0.0], [2.0, 2.0]])) == pytest.approx(2 * 2**0.5)

@@ -89,6 +89,7 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     assert phi(frames).shape == (4, 24)
     assert (tmp_path / "run" / "figure5.png").exists()  # Fig. 5, drawn at the end of the run
     assert set(summary["analysis"]["towards_share"]) == {"single_step", "multi_step"}
+    assert set(summary["analysis"]["latent_spread"]) == {"single_step", "multi_step"}
 
 
 def test_hindsight_replay_on_the_point_mass_relabels_goal_reward_termination_and_image():

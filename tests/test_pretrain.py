@@ -49,6 +49,8 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["single_step"]["steps"] == 10 and summary["multi_step"]["steps"] == 10
     assert "attention_by_distance" in summary["analysis"] and "corridor" in summary["analysis"]
+    spread = summary["analysis"]["latent_spread"]
+    assert set(spread) == {"single_step", "multi_step"} and all(0 < v < float("inf") for v in spread.values())
     for kind in ("single_step", "multi_step"):
         encoder = load_encoder(out, kind)
         assert encoder(torch.zeros(3, 3, 8, 8)).shape == (3, 16)

@@ -20,6 +20,7 @@ from torchrl.envs import EnvBase
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
+from torchrl_simmetric.analysis.attention import latent_spread
 from torchrl_simmetric.data.dataset import CODECS
 from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.modules import mlp
@@ -75,7 +76,7 @@ def rescale_latent(encoder: nn.Module, observation: torch.Tensor, target_std: fl
     convs = [m for m in encoder.modules() if isinstance(m, nn.Conv2d)]
     if not convs:
         raise ValueError("rescale_latent needs an encoder with a Conv2d layer (a CoordConvEncoder).")
-    spread = float(encoder(observation).float().std(0).mean())
+    spread = latent_spread(encoder, observation)
     if not spread > 0:
         raise ValueError("the encoder's latents do not vary over these observations: nothing to rescale.")
     factor = float(target_std) / spread

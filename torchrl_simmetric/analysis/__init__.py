@@ -1,7 +1,7 @@
 """Analysis: obstacle attention (Fig. 3), the corridor t-SNE (Fig. 4), attention by direction
 of motion in the point mass (Fig. 5), and exact metrics on tabular MDPs (an oracle for the
 losses)."""
-from torchrl_simmetric.analysis.attention import attention_by_distance, encode, obstacle_attention
+from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states
 from torchrl_simmetric.analysis.exact_metric import exact_recursive_metric
 from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, towards_share
@@ -14,6 +14,7 @@ __all__ = [
     "egocentric_attention",
     "encode",
     "exact_recursive_metric",
+    "latent_spread",
     "obstacle_attention",
     "towards_share",
 ]

@@ -7,7 +7,7 @@ from torch import nn
 
 from torchrl_simmetric.envs.grid import render_observation
 
-__all__ = ["encode", "obstacle_attention", "attention_by_distance"]
+__all__ = ["encode", "latent_spread", "obstacle_attention", "attention_by_distance"]
 
 
 @torch.no_grad()
@@ -19,6 +19,19 @@ def encode(encoder: nn.Module, observations: torch.Tensor, *, batch_size: int = 
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
             out.append(encoder(chunk.to(device)).float())
     return torch.cat(out)
+
+
+@torch.no_grad()
+def latent_spread(encoder: nn.Module, observations: torch.Tensor) -> float:
+    """How much a representation varies at all: the standard deviation of each latent
+    dimension across ``observations`` (a batch), averaged over the dimensions (float32).
+
+    A fresh Q head on top of an encoder whose latents barely vary sees nearly constant inputs;
+    ``recipes/dqn_her.py latent_scale=unit`` rescales a pretrained encoder so this is 1
+    (:func:`torchrl_simmetric.dqn.rescale_latent`).
+    """
+    device = next(encoder.parameters()).device
+    return float(encoder(observations.to(device)).float().std(0).mean())
 
 
 @torch.no_grad()

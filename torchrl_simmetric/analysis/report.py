@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from torchrl_simmetric.analysis.attention import attention_by_distance, encode, obstacle_attention  # noqa: E402
+from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states  # noqa: E402
 from torchrl_simmetric.envs import Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
@@ -101,6 +101,17 @@ def _plot_tsne(embeddings: dict[str, np.ndarray], block: torch.Tensor, path: Pat
     _save(fig, path)
 
 
+def _latent_spread(encoders: dict, observations: torch.Tensor, progress: bool) -> dict[str, float]:
+    """:func:`latent_spread` of each encoder over the env's own observations (goal shown, as
+    the DQN sees them)."""
+    spread = {kind: latent_spread(enc, observations) for kind, enc in encoders.items()}
+    if progress:
+        print("Latent spread (std of each latent dimension over the states, mean over dimensions): "
+              + ", ".join(f"{NAMES[k]} {v:.3g}" for k, v in spread.items())
+              + " (recipes/dqn_her.py latent_scale=unit rescales to 1)")
+    return spread
+
+
 def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
     ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
@@ -137,6 +148,7 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     result: dict = {
         "attention_by_distance": {k: [None if math.isnan(v) else float(v) for v in p.tolist()] for k, p in profiles.items()},
         "attention_table": table,
+        "latent_spread": _latent_spread(encoders, td["observation"], progress),
     }
 
     # Fig. 4: the corridor layout, for grids large enough to hold it.
@@ -190,7 +202,10 @@ def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progres
         maps[NAMES[kind]] = attention_by_motion(attention, td["velocity"])
         shares[kind] = towards_share(attention, td["velocity"])
     plot_figure5(maps, run_dir / "figure5.png", title="obstacle attention by direction of motion")
-    result = {"towards_share": shares, "num_states": int(opts["num_states"])}
+    result = {
+        "towards_share": shares, "num_states": int(opts["num_states"]),
+        "latent_spread": _latent_spread(encoders, td["observation"], progress),
+    }
     if progress:
         for kind, share in shares.items():
             print(f"{NAMES[kind]}: share of obstacle attention ahead of the motion = {share:.3f} (0.5: none)")
