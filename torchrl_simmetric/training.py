@@ -131,11 +131,13 @@ def train_stage(
         bad_step = int(first_bad)
         if bad_step:
             names = [key for key, bad in zip(loss_keys, bad_terms.tolist()) if bad]
-            kept = (f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}"
-                    if last_saved is not None else "no checkpoint had been written yet")
+            if last_saved is not None:
+                kept = (f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}. Lower the "
+                        "learning rate or turn autocast off; resume=true continues from it")
+            else:
+                kept = "no checkpoint had been written yet. Lower the learning rate or turn autocast off and start again"
             raise FloatingPointError(
-                f"{stage.name}: {', '.join(names)} became NaN or inf at step {bad_step}; training stopped and "
-                f"{kept}. Lower the learning rate, or turn autocast off, and resume=true from it."
+                f"{stage.name}: {', '.join(names)} became NaN or inf at step {bad_step}; training stopped and {kept}."
             )
 
     try:
