@@ -89,3 +89,27 @@ def test_loss_learns_the_exact_metric(gamma, reduction):
     relative_error = (learned - exact).abs().mean() / exact.mean()
     assert pearson >= 0.95, pearson
     assert relative_error <= 0.1, relative_error
+
+
+class _AgentOnly(torch.nn.Module):
+    """A base encoder that sees only the agent channel: C depends on the agent's cell alone."""
+
+    def __init__(self):
+        super().__init__()
+        self.scale = torch.nn.Parameter(torch.ones(()))
+
+    def forward(self, observation):
+        return observation[:, 1].flatten(1) * self.scale
+
+
+def test_exact_obstacle_attention_is_zero_for_unreachable_cells_and_falls_with_distance():
+    from torchrl_simmetric.analysis import exact_obstacle_attention
+
+    obstacles = torch.zeros(5, 5, dtype=torch.bool)
+    obstacles[:, 2] = True  # a wall: columns 3 and 4 cannot be reached from (0, 0)
+    cells = torch.tensor([[0, 1], [4, 1], [2, 4]])  # next to the agent, 5 steps away, behind the wall
+    near, far, unreachable = exact_obstacle_attention(_AgentOnly(), obstacles, torch.tensor([0, 0]), cells).tolist()
+    # Behind the wall the dynamics the agent can reach are unchanged and C ignores obstacles: d = 0.
+    assert unreachable == pytest.approx(0.0, abs=1e-9)
+    # A blocking obstacle changes where the agent goes; sooner (next to it) weighs more than later.
+    assert near > far > 0

@@ -51,6 +51,14 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     assert "attention_by_distance" in summary["analysis"] and "corridor" in summary["analysis"]
     spread = summary["analysis"]["latent_spread"]
     assert set(spread) == {"single_step", "multi_step"} and all(0 < v < float("inf") for v in spread.values())
+    # The CLI's comparison with the exact metric (one state is enough to check the plumbing).
+    from torchrl_simmetric.analysis.report import main as analysis_cli
+
+    analysis_cli([str(out), "--num-states", "2", "--tsne-states", "40", "--exact-states", "1"])
+    exact = json.loads((out / "analysis.json").read_text())["exact_attention"]
+    assert set(exact["by_distance"]) == {"exact", "single_step", "multi_step"}
+    assert len(exact["by_distance"]["exact"]) == 8 and exact["by_distance"]["exact"][0] > 0
+    assert exact["table"].count("\n") == 9  # header, rule, 8 distances
     for kind in ("single_step", "multi_step"):
         encoder = load_encoder(out, kind)
         assert encoder(torch.zeros(3, 3, 8, 8)).shape == (3, 16)

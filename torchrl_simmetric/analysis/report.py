@@ -112,6 +112,63 @@ def _latent_spread(encoders: dict, observations: torch.Tensor, progress: bool) -
     return spread
 
 
+def exact_attention_report(encoders: dict, env_kwargs: dict, *, num_states: int, max_distance: int = 8,
+                           cells_per_distance: int = 2, gamma: float = 0.75, seed: int = 123,
+                           progress: bool = True) -> dict:
+    """phi's obstacle attention beside the exact metric it is trained towards.
+
+    In ``num_states`` random Nav2D states, ``cells_per_distance`` free cells at each L1
+    distance 1..``max_distance`` from the agent get an obstacle; for each, the attention of psi
+    and phi (:func:`obstacle_attention`) and the exact fixed point of eq. 2 built on psi
+    (:func:`exact_obstacle_attention`, the mean reduction, ``gamma``). Each is given in units of
+    its own mean distance between random states (psi's l1 for the exact metric, whose fixed point
+    averages C), so the three compare directly. About 30 s per state on a 2-core CPU.
+    """
+    from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention
+
+    psi, phi = encoders["single_step"], encoders["multi_step"]
+    env = Nav2DEnv(**env_kwargs, batch_size=(num_states,), seed=seed)
+    td = env.reset()
+    obstacles, agent, goal = td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"]
+    masked = td["observation"].clone()
+    masked[:, 2] = -1.0  # as in training
+    scale = {}
+    for kind, enc in (("single_step", psi), ("multi_step", phi)):
+        z = encode(enc, masked)
+        scale[kind] = float(torch.cdist(z, z, p=1).sum() / max(num_states * (num_states - 1), 1))
+    learned = {kind: obstacle_attention(enc, obstacles, agent, goal) for kind, enc in encoders.items()}
+    gen = torch.Generator().manual_seed(seed)
+    rows = {d: {"exact": [], "single_step": [], "multi_step": []} for d in range(1, max_distance + 1)}
+    for i in range(num_states):
+        free = (~obstacles[i]).nonzero()
+        dist = (free - agent[i]).abs().sum(-1)
+        for d in rows:
+            cand = free[(dist == d) & ~(free == goal[i]).all(-1)]
+            if not len(cand):
+                continue
+            pick = cand[torch.randperm(len(cand), generator=gen)[:cells_per_distance]]
+            exact = exact_obstacle_attention(psi, obstacles[i], agent[i], pick, gamma=gamma)
+            rows[d]["exact"] += (exact / scale["single_step"]).tolist()
+            for kind in encoders:
+                rows[d][kind] += (learned[kind][i, pick[:, 0], pick[:, 1]] / scale[kind]).tolist()
+    means = {key: [sum(rows[d][key]) / len(rows[d][key]) if rows[d][key] else math.nan for d in rows]
+             for key in ("exact", *encoders)}
+    lines = ["| L1 distance | exact metric on psi | phi | psi | exact / d=1 | phi / d=1 | psi / d=1 |",
+             "|---|---|---|---|---|---|---|"]
+    for j, d in enumerate(rows):
+        lines.append(f"| {d} | " + " | ".join(f"{means[k][j]:.3g}" for k in ("exact", "multi_step", "single_step"))
+                     + " | " + " | ".join(f"{means[k][j] / means[k][0]:.3f}" if means[k][0] else "nan"
+                                          for k in ("exact", "multi_step", "single_step"))
+                     + " |")
+    table = "\n".join(lines)
+    if progress:
+        print(f"Obstacle attention against the exact metric ({num_states} states, in units of each "
+              "representation's mean distance between random states):")
+        print(table)
+    by_distance = {k: [None if math.isnan(v) else v for v in values] for k, values in means.items()}
+    return {"num_states": num_states, "by_distance": by_distance, "scale": scale, "table": table}
+
+
 def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
     ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
@@ -219,6 +276,17 @@ def main(argv=None) -> None:
     parser.add_argument("--num-states", type=int, default=DEFAULTS["num_states"])
     parser.add_argument("--tsne-states", type=int, default=DEFAULTS["tsne_states"])
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--exact-states", type=int, default=0,
+                        help="Nav2D: also compare phi's attention with the exact metric in this many states (~30 s each)")
     args = parser.parse_args(argv)
-    analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states}, device=args.device)
+    result = analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states}, device=args.device)
+    if args.exact_states > 0:
+        from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
+
+        encoders = {kind: load_encoder(args.run_dir, kind, device=args.device) for kind in ENCODER_KINDS}
+        if encoders["multi_step"].env["name"] != "nav2d":
+            parser.error("--exact-states needs a Nav2D run.")
+        env_kwargs = {**encoders["multi_step"].env["kwargs"], "layout": "random"}
+        result["exact_attention"] = exact_attention_report(encoders, env_kwargs, num_states=args.exact_states)
+        atomic_write_json(Path(args.run_dir) / "analysis.json", result)
     print(f"wrote the figures and analysis.json to {args.run_dir}")
