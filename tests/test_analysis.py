@@ -71,3 +71,21 @@ def test_latent_spread_is_the_mean_per_dimension_std():
         encoder.weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 3.0]]))
     # Latents [[0, 0], [2, 6]]: per-dimension (unbiased) std sqrt(2) and sqrt(18), mean 2 sqrt(2).
     assert latent_spread(encoder, torch.tensor([[0.0, 0.0], [2.0, 2.0]])) == pytest.approx(2 * 2**0.5)
+
+
+def test_exact_corridor_ratio_is_zero_when_the_base_distance_ignores_obstacles():
+    from torchrl_simmetric.analysis import exact_corridor_ratio
+
+    class AgentOnly(nn.Module):  # C depends on the agent's cell alone
+        def __init__(self):
+            super().__init__()
+            self.scale = nn.Parameter(torch.ones(()))
+
+        def forward(self, observation):
+            return observation[:, 1].flatten(1) * self.scale
+
+    obstacles, agent, block = corridor_states(12, grid_size=8, num_obstacles=4, seed=0)
+    out = exact_corridor_ratio(AgentOnly(), obstacles, agent, block, max_states=2, cells=3)
+    # Outside obstacles change neither the reachable dynamics nor C: exactly 0; corridor cells block moves.
+    assert out["outside"] == pytest.approx(0.0, abs=1e-9) and out["blocking"] > 0 and out["ratio"] < 1e-9
+    assert out["num_states"] == 2

@@ -59,6 +59,7 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     assert set(exact["by_distance"]) == {"exact", "single_step", "multi_step"}
     assert len(exact["by_distance"]["exact"]) == 8 and exact["by_distance"]["exact"][0] > 0
     assert exact["table"].count("\n") == 9  # header, rule, 8 distances
+    assert exact["corridor"]["num_states"] == 1 and exact["corridor"]["blocking"] > 0
     for kind in ("single_step", "multi_step"):
         encoder = load_encoder(out, kind)
         assert encoder(torch.zeros(3, 3, 8, 8)).shape == (3, 16)

@@ -2,7 +2,7 @@
 of motion in the point mass (Fig. 5), and exact metrics on tabular MDPs (an oracle for the
 losses)."""
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention
-from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states
+from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio
 from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention, exact_recursive_metric
 from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, towards_share
 
@@ -13,6 +13,7 @@ __all__ = [
     "corridor_states",
     "egocentric_attention",
     "encode",
+    "exact_corridor_ratio",
     "exact_obstacle_attention",
     "exact_recursive_metric",
     "latent_spread",

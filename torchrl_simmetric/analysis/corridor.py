@@ -9,7 +9,7 @@ from torchrl_simmetric.analysis.attention import encode, obstacle_attention
 from torchrl_simmetric.envs import CorridorLayout, Nav2DEnv
 from torchrl_simmetric.envs.grid import render_observation
 
-__all__ = ["corridor_states", "corridor_distances"]
+__all__ = ["corridor_distances", "corridor_states", "corridor_structure", "exact_corridor_ratio"]
 
 
 def corridor_states(num_states: int, *, grid_size: int = 20, num_obstacles: int = 15, seed: int = 0):
@@ -26,6 +26,42 @@ def corridor_states(num_states: int, *, grid_size: int = 20, num_obstacles: int 
 
 
 @torch.no_grad()
+def corridor_structure(size: int) -> torch.Tensor:
+    """bool ``[size, size]``: the corridor's cells and its walls; everything else is outside."""
+    row, first, last = CorridorLayout.geometry(size)
+    structure = torch.zeros(size, size, dtype=torch.bool)
+    structure[row - 1 : row + 2, first - 1 : last + 2] = True
+    return structure
+
+
+@torch.no_grad()
+def exact_corridor_ratio(
+    base_encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *,
+    max_states: int = 4, cells: int = 4, gamma: float = 0.75, seed: int = 0,
+) -> dict:
+    """The outside / blocking ratio of :func:`corridor_distances` for the exact metric of eq. 2
+    built on ``base_encoder`` (:func:`~torchrl_simmetric.analysis.exact_obstacle_attention`), in
+    up to ``max_states`` clear-corridor states, ``cells`` random outside cells and ``cells``
+    random corridor cells each: what a phi trained to convergence would show."""
+    from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention
+
+    clear = (block < 0).nonzero().flatten()[:max_states]
+    size = obstacles.shape[-1]
+    row, first, last = CorridorLayout.geometry(size)
+    structure = corridor_structure(size)
+    gen = torch.Generator().manual_seed(seed)
+    outside, inside = [], []
+    for i in clear.tolist():
+        free_outside = ((~structure) & ~obstacles[i]).nonzero()
+        corridor = torch.stack((torch.full((last - first,), row), torch.arange(first + 1, last + 1)), -1)
+        for pool, out in ((free_outside, outside), (corridor, inside)):
+            pick = pool[torch.randperm(len(pool), generator=gen)[:cells]]
+            out += exact_obstacle_attention(base_encoder, obstacles[i], agent[i], pick, gamma=gamma).tolist()
+    outside_mean, blocking = sum(outside) / len(outside), sum(inside) / len(inside)
+    return {"outside": outside_mean, "blocking": blocking, "ratio": outside_mean / max(blocking, 1e-12),
+            "num_states": len(clear), "cells_per_state": cells}
+
+
 def corridor_distances(
     encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *, max_states: int = 48
 ) -> dict:
@@ -48,8 +84,7 @@ def corridor_distances(
     size = obstacles.shape[-1]
     row, first, last = CorridorLayout.geometry(size)
     attention = obstacle_attention(encoder, obstacles[clear], agent[clear])
-    structure = torch.zeros(size, size, dtype=torch.bool)
-    structure[row - 1 : row + 2, first - 1 : last + 2] = True
+    structure = corridor_structure(size)
     outside = attention[:, ~structure]
     inside = attention[:, row, first + 1 : last + 1]  # distance k = 1 .. last - first
     outside_mean = float(outside[~outside.isnan()].mean())

@@ -288,5 +288,17 @@ def main(argv=None) -> None:
             parser.error("--exact-states needs a Nav2D run.")
         env_kwargs = {**encoders["multi_step"].env["kwargs"], "layout": "random"}
         result["exact_attention"] = exact_attention_report(encoders, env_kwargs, num_states=args.exact_states)
+        size = int(env_kwargs["grid_size"])
+        if size >= 8:  # Fig. 4's ratio for the exact metric, in a few clear corridors
+            from torchrl_simmetric.analysis.corridor import exact_corridor_ratio
+
+            obstacles, agent, block = corridor_states(64, grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]),
+                                                      seed=DEFAULTS["seed"])
+            exact = exact_corridor_ratio(encoders["single_step"], obstacles, agent, block,
+                                         max_states=min(4, args.exact_states))
+            result["exact_attention"]["corridor"] = exact
+            print(f"exact metric on psi: latent change from one unreachable obstacle outside the corridor / from one "
+                  f"obstacle blocking it = {exact['outside']:.4g} / {exact['blocking']:.4g} = {exact['ratio']:.3f} "
+                  f"({exact['num_states']} clear corridors, {exact['cells_per_state']} cells of each kind)")
         atomic_write_json(Path(args.run_dir) / "analysis.json", result)
     print(f"wrote the figures and analysis.json to {args.run_dir}")
