@@ -146,5 +146,6 @@ def main() -> None:
     print(f"  of which _output       : {res['_output']:8.0f} us (the fresh observation tensors: one per step, a second"
           " for the root whenever a world resets)")
 
+
 if __name__ == "__main__":
     main()

@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from torchrl_simmetric.analysis.attention import encode, obstacle_attention
+from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention
 from torchrl_simmetric.envs import CorridorLayout, Nav2DEnv
 from torchrl_simmetric.envs.grid import render_observation
 
@@ -25,7 +26,6 @@ def corridor_states(num_states: int, *, grid_size: int = 20, num_obstacles: int 
     return obstacles, td["achieved_goal"], CorridorLayout.block_distance(obstacles)
 
 
-@torch.no_grad()
 def corridor_structure(size: int) -> torch.Tensor:
     """bool ``[size, size]``: the corridor's cells and its walls; everything else is outside."""
     row, first, last = CorridorLayout.geometry(size)
@@ -43,8 +43,6 @@ def exact_corridor_ratio(
     built on ``base_encoder`` (:func:`~torchrl_simmetric.analysis.exact_obstacle_attention`), in
     up to ``max_states`` clear-corridor states, ``cells`` random outside cells and ``cells``
     random corridor cells each: what a phi trained to convergence would show."""
-    from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention
-
     clear = (block < 0).nonzero().flatten()[:max_states]
     size = obstacles.shape[-1]
     row, first, last = CorridorLayout.geometry(size)
@@ -62,6 +60,7 @@ def exact_corridor_ratio(
             "num_states": len(clear), "cells_per_state": cells}
 
 
+@torch.no_grad()
 def corridor_distances(
     encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *, max_states: int = 48
 ) -> dict:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import torch
-
 from torch import nn
 
 from torchrl_simmetric.envs.grid import NUM_ACTIONS, move, render_observation

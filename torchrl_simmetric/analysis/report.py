@@ -19,7 +19,8 @@ import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
-from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states  # noqa: E402
+from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
+from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention  # noqa: E402
 from torchrl_simmetric.envs import Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
 from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
@@ -27,7 +28,7 @@ from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
 __all__ = ["analyse_point_mass_run", "analyse_run", "attention_table", "main"]
 
 NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
-DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123}
+DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123, "exact_states": 0}
 
 
 def _save(fig, path: Path) -> None:
@@ -124,8 +125,6 @@ def exact_attention_report(encoders: dict, env_kwargs: dict, *, num_states: int,
     its own mean distance between random states (psi's l1 for the exact metric, whose fixed point
     averages C), so the three compare directly. About 30 s per state on a 2-core CPU.
     """
-    from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention
-
     psi, phi = encoders["single_step"], encoders["multi_step"]
     env = Nav2DEnv(**env_kwargs, batch_size=(num_states,), seed=seed)
     td = env.reset()
@@ -172,7 +171,9 @@ def exact_attention_report(encoders: dict, env_kwargs: dict, *, num_states: int,
 def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
     ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
-    ``progress``, print the attention table and the corridor ratios as they are computed."""
+    ``progress``, print the attention table and the corridor ratios as they are computed.
+    ``exact_states > 0`` (Nav2D) adds :func:`exact_attention_report` over that many states and
+    Fig. 4's ratio for the exact metric in up to 4 clear corridors."""
     from sklearn.manifold import TSNE
 
     from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
@@ -182,7 +183,10 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     if cfg is not None:
         opts.update({k: v for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items() if k in DEFAULTS})
     encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
+    exact_states = int(opts["exact_states"])
     if encoders["multi_step"].env["name"] == "point_mass":
+        if exact_states > 0:
+            raise ValueError("exact_states (--exact-states) needs a Nav2D run.")
         return analyse_point_mass_run(run_dir, encoders, opts, progress=progress)
     env_kwargs = dict(encoders["multi_step"].env["kwargs"])
     env_kwargs["layout"] = "random"
@@ -229,6 +233,24 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
                     f"corridor / from one obstacle blocking it = {dist['outside']:.4g} / "
                     f"{dist['blocking']:.4g} = {dist['ratio']:.3f}"
                 )
+
+    # What phi is trained towards, exactly (slow: opt-in).
+    if exact_states > 0:
+        result["exact_attention"] = exact_attention_report(
+            encoders, env_kwargs, num_states=exact_states, seed=int(opts["seed"]), progress=progress
+        )
+        if size >= 8:
+            obstacles_c, agent_c, block = corridor_states(
+                64, grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]), seed=int(opts["seed"])
+            )
+            exact = exact_corridor_ratio(encoders["single_step"], obstacles_c, agent_c, block,
+                                         max_states=min(4, exact_states))
+            result["exact_attention"]["corridor"] = exact
+            if progress:
+                print(f"exact metric on psi: latent change from one unreachable obstacle outside the corridor / "
+                      f"from one obstacle blocking it = {exact['outside']:.4g} / {exact['blocking']:.4g} = "
+                      f"{exact['ratio']:.3f} ({exact['num_states']} clear corridors, "
+                      f"{exact['cells_per_state']} cells of each kind)")
     atomic_write_json(run_dir / "analysis.json", result)
     return result
 
@@ -279,26 +301,6 @@ def main(argv=None) -> None:
     parser.add_argument("--exact-states", type=int, default=0,
                         help="Nav2D: also compare phi's attention with the exact metric in this many states (~30 s each)")
     args = parser.parse_args(argv)
-    result = analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states}, device=args.device)
-    if args.exact_states > 0:
-        from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
-
-        encoders = {kind: load_encoder(args.run_dir, kind, device=args.device) for kind in ENCODER_KINDS}
-        if encoders["multi_step"].env["name"] != "nav2d":
-            parser.error("--exact-states needs a Nav2D run.")
-        env_kwargs = {**encoders["multi_step"].env["kwargs"], "layout": "random"}
-        result["exact_attention"] = exact_attention_report(encoders, env_kwargs, num_states=args.exact_states)
-        size = int(env_kwargs["grid_size"])
-        if size >= 8:  # Fig. 4's ratio for the exact metric, in a few clear corridors
-            from torchrl_simmetric.analysis.corridor import exact_corridor_ratio
-
-            obstacles, agent, block = corridor_states(64, grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]),
-                                                      seed=DEFAULTS["seed"])
-            exact = exact_corridor_ratio(encoders["single_step"], obstacles, agent, block,
-                                         max_states=min(4, args.exact_states))
-            result["exact_attention"]["corridor"] = exact
-            print(f"exact metric on psi: latent change from one unreachable obstacle outside the corridor / from one "
-                  f"obstacle blocking it = {exact['outside']:.4g} / {exact['blocking']:.4g} = {exact['ratio']:.3f} "
-                  f"({exact['num_states']} clear corridors, {exact['cells_per_state']} cells of each kind)")
-        atomic_write_json(Path(args.run_dir) / "analysis.json", result)
+    analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states,
+                               "exact_states": args.exact_states}, device=args.device)
     print(f"wrote the figures and analysis.json to {args.run_dir}")
