@@ -51,7 +51,8 @@ def main() -> None:
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, grid {args.grid}, "
           f"{args.obstacles} obstacles, {args.steps} steps after warm-up, 1 update per env step")
-    header = f"{'envs':>4} {'autocast':>8} {'steps/s':>8} {'outside net':>11}  " + " ".join(f"{p:>13}" for p in PARTS)
+    header = (f"{'envs':>4} {'autocast':>8} {'steps/s':>8} {'outside net':>11}  " + " ".join(f"{p:>13}" for p in PARTS)
+              + f" {'rest':>7}")
     print(header)
     for num_envs in args.num_envs:
         for autocast in (None, "bf16"):
@@ -61,14 +62,19 @@ def main() -> None:
             t = measure(args, num_envs, autocast)
             args.steps_per_batch = saved
             network = t["network_forward"] + t["backward"]
-            per_step = {p: 1000 * t.get(p, 0.0) / t["env_steps"] for p in PARTS}
+            ms = {p: 1000 * t.get(p, 0.0) / t["env_steps"] for p in PARTS}
+            # The part of each that is not the Q-network's own passes.
+            outside = {p: ms[p] - 1000 * t.get(f"{p}/network_forward", 0.0) / t["env_steps"] for p in PARTS}
+            outside["backward"] = 0.0
+            rest = 1000 * (t["total"] - sum(t.get(p, 0.0) for p in PARTS)) / t["env_steps"]
             print(
                 f"{num_envs:>4} {autocast or 'fp32':>8} {t['env_steps'] / t['total']:>8.1f} "
                 f"{100 * (1 - network / t['total']):>10.1f}%  "
-                + " ".join(f"{per_step[p]:>10.2f} ms" for p in PARTS),
+                + " ".join(f"{f'{ms[p]:.2f}/{outside[p]:.2f}':>13}" for p in PARTS) + f" {rest:>7.2f}",
                 flush=True,
             )
-    print("(steps after the warm-up only, each with one update; per part: ms per env step; "
+    print("(steps after the warm-up only, each with one update; per part: ms per env step, total/outside "
+          "the Q-network's passes; 'rest': the loop's own time and the final evaluation; "
           "'outside net' = 1 - (Q-network forward + backward) / total)")
 
 

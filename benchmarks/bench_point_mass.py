@@ -2,7 +2,9 @@
 
 - the bare MuJoCo rate of the env's own model: a Python loop of ``mj_step(nstep=frame_skip)``
   over ``batch`` MjData (the floor any Python-driven batch of MuJoCo sims pays);
-- the torch rasteriser alone (frames/s);
+- the torch rasteriser alone (frames/s; target >= 30,000), beside the issue's yardstick: a
+  plain ``grid_sample`` crop of the occupancy map around each agent (one channel, no goal,
+  agent or line), in alternating rounds, with the ratio of the two;
 - the env: env steps/s through TorchRL's ``step_and_maybe_reset`` (physics + rendering +
   partial resets), random actions (target: >= 10,000 at batch 64);
 - collection: transitions/s of ``collect_dataset`` and bytes per stored transition
@@ -18,6 +20,7 @@ import time
 
 import mujoco
 import torch
+import torch.nn.functional as F
 
 from torchrl_simmetric.data import collect_dataset, load_dataset_meta
 from torchrl_simmetric.envs import EgocentricPointMassEnv, render_egocentric
@@ -35,17 +38,45 @@ def bare_mujoco(env: EgocentricPointMassEnv, steps: int) -> float:
     return steps * len(datas) / (time.perf_counter() - started)
 
 
-def rasteriser(env: EgocentricPointMassEnv, repeats: int) -> float:
+def _arenas(env: EgocentricPointMassEnv):
     n = env.batch_size[0]
     g = torch.Generator().manual_seed(0)
     obstacles = torch.rand(n, env.grid_size, env.grid_size, generator=g) < 0.1
     position = torch.rand(n, 2, generator=g) * env.grid_size
     goal = torch.rand(n, 2, generator=g) * env.grid_size
+    return obstacles, position, goal
+
+
+def rasteriser(env: EgocentricPointMassEnv, repeats: int) -> float:
+    obstacles, position, goal = _arenas(env)
     kwargs = dict(image_size=env.image_size, view_size=env.view_size)
     render_egocentric(obstacles, position, goal, **kwargs)
     started = time.perf_counter()
     for _ in range(repeats):
         render_egocentric(obstacles, position, goal, **kwargs)
+    return repeats * obstacles.shape[0] / (time.perf_counter() - started)
+
+
+def grid_sample_crop(env: EgocentricPointMassEnv, repeats: int) -> float:
+    """The yardstick: ``grid_sample`` (nearest) of a view_size window of the occupancy map
+    centred on each agent, image_size pixels square."""
+    obstacles, position, _ = _arenas(env)
+    n, g, s = obstacles.shape[0], env.grid_size, env.image_size
+
+    def crop():
+        occupancy = obstacles.float().unsqueeze(1)  # [N, 1, G, G]
+        scale = env.view_size / g
+        theta = torch.zeros(n, 2, 3)
+        theta[:, 0, 0] = theta[:, 1, 1] = scale
+        theta[:, 0, 2] = position[:, 1] / g * 2 - 1  # x: columns
+        theta[:, 1, 2] = position[:, 0] / g * 2 - 1  # y: rows
+        grid = F.affine_grid(theta, [n, 1, s, s], align_corners=False)
+        return F.grid_sample(occupancy, grid, mode="nearest", align_corners=False)
+
+    crop()
+    started = time.perf_counter()
+    for _ in range(repeats):
+        crop()
     return repeats * n / (time.perf_counter() - started)
 
 
@@ -73,7 +104,15 @@ def main() -> None:
           f"batch {args.batch}, {env.grid_size}x{env.grid_size} arena, {env.image_size}px, "
           f"frame_stack {env.frame_stack}, frame_skip {env.frame_skip}")
     print(f"bare MuJoCo loop (mj_step x{env.frame_skip} per env step) : {bare_mujoco(env, args.steps):>10,.0f} env steps/s")
-    print(f"torch rasteriser                              : {rasteriser(env, args.steps // 3 or 1):>10,.0f} frames/s")
+    # Alternating rounds, medians: the machine's speed drifts between runs.
+    ours, yardstick = [], []
+    for _ in range(5):
+        ours.append(rasteriser(env, args.steps // 10 or 1))
+        yardstick.append(grid_sample_crop(env, args.steps // 10 or 1))
+    ours, yardstick = sorted(ours)[2], sorted(yardstick)[2]
+    print(f"torch rasteriser (median of 5 rounds)         : {ours:>10,.0f} frames/s  (target >= 30,000)")
+    print(f"grid_sample crop of the occupancy, same rounds: {yardstick:>10,.0f} frames/s  "
+          f"(rasteriser / crop: {ours / yardstick:.2f})")
     env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
     print(f"env, physics + rendering + resets             : {env_steps(env, args.steps):>10,.0f} env steps/s  (target >= 10,000)")
     if args.collect:

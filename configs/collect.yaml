@@ -4,6 +4,7 @@ defaults:
   - _self_
   - env: nav2d
   - preset: default
+  - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
 num_transitions: 1_000_000  # paper: 1,000,000 interactions
 epsilon: ${env.dataset_epsilon}  # prob. of a uniform random action (paper: 0.5 Nav2D, 0.2 point mass)

@@ -5,6 +5,7 @@ defaults:
   - env: nav2d
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
   - preset: default
+  - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
 init: none                # none | single_step (psi) | multi_step (phi): the Q-network's encoder
 encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=none)

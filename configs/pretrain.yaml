@@ -6,6 +6,7 @@ defaults:
   - env: nav2d
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
   - preset: default
+  - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
 dataset: null               # a folder from recipes/collect.py; null: collect one into out_dir/dataset
 # Used only when collecting (same names as recipes/collect.py):

@@ -5,6 +5,7 @@ defaults:
   - _self_
   - env: nav2d
   - preset: default
+  - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
 inits: [multi_step, single_step, none]
 seeds: [0, 1, 2, 3, 4]        # paper: 5 seeds

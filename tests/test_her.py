@@ -11,13 +11,14 @@ from torchrl_simmetric.envs import Nav2DEnv
 ENV = dict(grid_size=8, num_obstacles=4, min_goal_dist=4, max_steps=20)
 
 
-def collect(num_envs=4, batches=6, steps=10, seed=0):
+def collect(num_envs=4, batches=6, steps=10, seed=0, track_traj_ids=True):
     """Collector batches [N, T] from a batched env (several envs writing at once)."""
     torch.manual_seed(seed)
     env = Nav2DEnv(**ENV, batch_size=(num_envs,), seed=seed)
     collector = Collector(
         env, make_expert_policy(env, epsilon=0.7), frames_per_batch=num_envs * steps,
         total_frames=num_envs * steps * batches, auto_register_policy_transforms=False,
+        track_traj_ids=track_traj_ids,
     )
     out = [b.clone() for b in collector]
     collector.shutdown()
@@ -59,6 +60,32 @@ def test_only_finished_episodes_are_stored_and_each_is_contiguous():
     for k, length in done_lengths.items():
         idx = (traj == k).nonzero().flatten()
         assert len(idx) == length and (idx.diff() == 1).all()
+
+
+def test_without_collector_traj_ids_the_buffer_numbers_the_episodes():
+    """The DQN loop's collector tracks no traj ids; the same stream must then be stored with
+    the same records and the same partition into episodes, numbered 0, 1, 2... in the order
+    they were written, and resuming carries the count on."""
+    reference = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8)
+    own = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8)
+    for batch in collect():
+        reference.extend_episodes(batch)
+    untracked = collect(track_traj_ids=False)
+    assert ("collector", "traj_ids") not in untracked[0].keys(True)
+    for batch in untracked:
+        own.extend_episodes(batch)
+    assert len(own) == len(reference) > 0
+    a, b = reference.storage[: len(own)], own.storage[: len(own)]
+    assert (a.exclude("episode") == b.exclude("episode")).all()
+    ids, theirs = b["episode"].long(), a["episode"].long()
+    assert torch.equal(ids[1:] != ids[:-1], theirs[1:] != theirs[:-1])  # same episode boundaries
+    assert torch.equal(ids.unique_consecutive(), torch.arange(len(theirs.unique())))
+    copy = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8)
+    copy.load_state_dict(own.state_dict())
+    last = collect(batches=2, seed=1, track_traj_ids=False)
+    for batch in last:
+        copy.extend_episodes(batch)
+    assert copy.storage[len(own)]["episode"].item() == ids.max().item() + 1
 
 
 def test_a_collector_that_refills_one_buffer_is_refused():

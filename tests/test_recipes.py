@@ -9,9 +9,9 @@ from torchrl_simmetric.data import load_dataset
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_recipe(name, *overrides):
+def run_recipe(name, *overrides, cwd=ROOT):
     cmd = [sys.executable, str(ROOT / "recipes" / name), *overrides]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
 def test_collect_recipe_writes_a_loadable_dataset(tmp_path):
@@ -19,10 +19,11 @@ def test_collect_recipe_writes_a_loadable_dataset(tmp_path):
     proc = run_recipe(
         "collect.py", "env=nav2d", "num_transitions=4000", "epsilon=0.3", f"out_dir={out}",
         "env.grid_size=8", "env.num_obstacles=3", "env.min_goal_dist=4", "num_envs=32",
-        "progress=false",
+        "progress=false", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr
     assert str(out) in proc.stdout
+    assert not list(tmp_path.glob("*.log")), "the recipe left a Hydra log file in the working directory"
     meta = json.loads((out / "meta.json").read_text())
     assert meta["env"]["kwargs"]["grid_size"] == 8 and meta["collection"]["epsilon"] == 0.3
     assert (out / "config.yaml").exists()

@@ -109,18 +109,26 @@ DRAW_AHEAD = 16
 
 
 class _Stopwatch:
-    """Accumulates seconds per name into ``timings``; does nothing when it is None."""
+    """Accumulates seconds per name into ``timings``; does nothing when it is None. A name
+    timed inside another (the network's forward inside ``loss``) is also added to
+    ``"<outer>/<name>"``."""
 
     def __init__(self, timings: dict | None):
-        self.timings, self._t0 = timings, {}
+        self.timings, self._t0, self._open = timings, {}, []
 
     def start(self, name: str) -> None:
         if self.timings is not None:
             self._t0[name] = time.perf_counter()
+            self._open.append(name)
 
     def stop(self, name: str) -> None:
         if self.timings is not None:
-            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - self._t0.pop(name)
+            seconds = time.perf_counter() - self._t0.pop(name)
+            self._open.remove(name)
+            self.timings[name] = self.timings.get(name, 0.0) + seconds
+            if self._open:
+                inner = f"{self._open[-1]}/{name}"
+                self.timings[inner] = self.timings.get(inner, 0.0) + seconds
 
     @contextmanager
     def __call__(self, name: str):
@@ -175,8 +183,9 @@ def train_dqn_her(
     ``benchmarks/bench_dqn.py``): ``collect`` (env steps + acting), ``buffer_write``,
     ``sample`` (relabelling + rendering), ``loss`` (DQNLoss forward), ``backward``,
     ``optimizer``, ``target_update``, ``evaluation``, ``bookkeeping`` (episode statistics),
-    ``total``, and ``network_forward``: the Q-network's forward passes wherever they run
-    (inside ``collect``, ``loss`` and ``evaluation``). ``timings["warmup"]`` holds the same
+    ``total``, and ``network_forward``: the Q-network's forward passes wherever they run,
+    also split by the part they ran in (``"collect/network_forward"``,
+    ``"loss/network_forward"``, ``"evaluation/network_forward"``). ``timings["warmup"]`` holds the same
     figures as they stood when the first update was due (after the warm-up steps, which
     only collect), plus ``env_steps``.
     """
@@ -239,6 +248,8 @@ def train_dqn_her(
     collector = Collector(
         env, policy, frames_per_batch=num_envs * steps_per_batch, total_frames=max(total_steps - steps, 1),
         device=device, auto_register_policy_transforms=False,
+        # The buffer numbers the episodes itself; tracking ids costs ~0.3 ms per batch of 1 env.
+        track_traj_ids=False,
     )
 
     clock = _Stopwatch(timings)

@@ -69,7 +69,10 @@ class GoalReplayBuffer(HERReplayBuffer):
     env's own), and renders the observations with the goal they now carry.
 
     Records are stored compactly (the dataset codec's record plus each transition's obstacle
-    map: about 420 bytes for a 20x20 Nav2D grid instead of 9.6 KB of float images).
+    map: about 420 bytes for a 20x20 Nav2D grid instead of 9.6 KB of float images). Each
+    record carries its episode's id: the collector's ``("collector", "traj_ids")`` where it
+    tracks them, otherwise the buffer's own count of the episodes written (relabelling finds
+    episodes from the done flags and needs neither).
 
     Args:
         storage: a TorchRL 1-D storage, e.g. ``LazyTensorStorage(1_000_000)``.
@@ -136,6 +139,7 @@ class GoalReplayBuffer(HERReplayBuffer):
             self.decoder.show_goal = True
         self.env_name = env_name
         self._pending: dict[int, list[TensorDictBase]] = {}
+        self._episodes_written = 0  # numbers the episodes of collectors that track no traj ids
 
     def extend_episodes(self, batch: TensorDictBase) -> int:
         """Store the finished episodes of a collector batch ``[N, T]`` (or ``[T]``).
@@ -170,8 +174,10 @@ class GoalReplayBuffer(HERReplayBuffer):
         overwritten them by the time its next batch arrives.
         """
         storage = done.untyped_storage().data_ptr()
+        # A collector that refills one tensordict puts every batch in the same memory, so the
+        # latest part kept for each env is the one to compare with.
         for parts in self._pending.values():
-            if any(p.get(("next", "done")).untyped_storage().data_ptr() == storage for p in parts):
+            if parts[-1].get(("next", "done")).untyped_storage().data_ptr() == storage:
                 raise ValueError(
                     "extend_episodes got a batch in the memory of an earlier one (a collector with "
                     "return_same_td=True refills one tensordict): pass batch.clone() instead."
@@ -180,8 +186,9 @@ class GoalReplayBuffer(HERReplayBuffer):
     def _records(self, batch: TensorDictBase) -> TensorDictBase:
         flat = batch.reshape(-1)
         episode = flat.get(("collector", "traj_ids"), None)
-        if episode is None:
-            episode = torch.zeros(flat.shape, dtype=torch.int64)
+        if episode is None:  # a collector with track_traj_ids=False: number the episodes here
+            episode = torch.full(flat.shape, self._episodes_written, dtype=torch.int64)
+        self._episodes_written += 1
         record = self.codec.transition_record(flat, episode)
         if self.env_name == "nav2d":
             record.set("obstacles", flat.get("observation")[..., 0, :, :] > 0)
@@ -195,14 +202,18 @@ class GoalReplayBuffer(HERReplayBuffer):
         restarts its envs, so they could never be completed."""
         n = len(self)
         if n == self._storage.max_size:  # wrapped ring: TorchRL's full state keeps the cursor
-            return {"full": super().state_dict()}
-        return {"records": self._storage[:n].clone() if n else None, "writer": self._writer.state_dict()}
+            return {"full": super().state_dict(), "episodes_written": self._episodes_written}
+        return {
+            "records": self._storage[:n].clone() if n else None, "writer": self._writer.state_dict(),
+            "episodes_written": self._episodes_written,
+        }
 
     def load_state_dict(self, state_dict: dict) -> None:
         """Restore :meth:`state_dict` into an empty buffer with the same capacity."""
         if len(self):
             raise RuntimeError("load_state_dict needs an empty GoalReplayBuffer.")
         self._pending.clear()
+        self._episodes_written = state_dict.get("episodes_written", 0)
         if "full" in state_dict:
             super().load_state_dict(state_dict["full"])
             return
