@@ -136,8 +136,9 @@ def render_egocentric(
     col = position[:, 1, None] + offsets  # [N, S] arena column of each image column
     colours = torch.tensor(list(PALETTE.values()), dtype=torch.uint8, device=dev)
     # The view is axis-aligned: a pixel's cell row depends on its image row only and its cell
-    # column on its image column, so the floor is two gathers from the cells' colours (padded
-    # with the outside colour) instead of a lookup per pixel.
+    # column on its image column, so the floor is the cells' colours (padded with the outside
+    # colour) with their columns gathered ([N, 3, wide, S], small), then whole pixel rows
+    # picked by one index_select (row copies, several times faster than a per-pixel gather).
     pad = int(view_size / 2) + 2
     wide = size + 2 * pad
     cell_rgb = colours[_CLASSES["outside"]].view(1, 3, 1, 1).repeat(n, 1, wide, wide)
@@ -146,8 +147,9 @@ def render_egocentric(
     cell_rgb[:, :, pad:-pad, pad:-pad] = inner
     r = (row.floor().long() + pad).clamp(0, wide - 1)
     c = (col.floor().long() + pad).clamp(0, wide - 1)
-    rows = cell_rgb.gather(2, r.view(n, 1, s, 1).expand(n, 3, s, wide))  # [N, 3, S, wide]
-    image = rows.gather(3, c.view(n, 1, 1, s).expand(n, 3, s, s))  # [N, 3, S, S]
+    columns = cell_rgb.gather(3, c.view(n, 1, 1, s).expand(n, 3, wide, s))  # [N, 3, wide, S]
+    first_row = (torch.arange(n * 3, device=dev) * wide).view(n, 3, 1)  # of each (arena, channel)
+    image = columns.view(n * 3 * wide, s).index_select(0, (first_row + r.view(n, 1, s)).view(-1)).view(n, 3, s, s)
     flat = image.view(n, 3, s * s)
     centre = (s // 2) * s + s // 2  # pixels to skip are sent here; the agent and line cover it
     if goal is not None:
