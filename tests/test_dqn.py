@@ -47,3 +47,27 @@ def test_dqn_her_from_scratch_solves_an_empty_8x8_grid():
     assert out["env_steps"] >= 4000
     assert out["best_eval_success_rate"] >= 0.9, out["history"]
     assert out["eval_success_rate"] >= 0.9, out["history"]
+
+
+def test_timings_split_the_network_passes_by_the_part_they_run_in():
+    """What bench_dqn.py reads: every part is timed, the network's forward time is the sum of
+    its shares inside collect / loss / evaluation, each share fits inside its part, and the
+    parts fit inside the total."""
+    torch.manual_seed(0)
+    encoder = CoordConvEncoder((3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1))
+    timings: dict = {}
+    out = train_dqn_her(
+        encoder, env_kwargs=EMPTY_8x8, total_steps=200, warmup_steps=100, eval_every=100, eval_episodes=4,
+        timings=timings,
+    )
+    parts = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "evaluation")
+    assert all(timings[p] > 0 for p in parts)
+    shares = {p: timings.get(f"{p}/network_forward", 0.0) for p in ("collect", "loss", "evaluation")}
+    assert all(shares[p] > 0 for p in shares)
+    assert abs(sum(shares.values()) - timings["network_forward"]) < 1e-9
+    assert all(shares[p] < timings[p] for p in shares)
+    assert sum(timings[p] for p in parts) < timings["total"]
+    # The warm-up snapshot: taken when the buffer first held 100 transitions of finished
+    # episodes (so a few steps later), before any loss was timed.
+    assert 100 <= timings["warmup"]["env_steps"] < 200 and "loss" not in timings["warmup"]
+    assert out["env_steps"] == 200
