@@ -37,7 +37,7 @@ def problem(name: str) -> dict:
     return {key: env[key] for key in ENV_KEYS}
 
 
-def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None) -> dict:
+def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None, device="cpu") -> dict:
     torch.manual_seed(0)
     g = env_kwargs["grid_size"]
     encoder = CoordConvEncoder((3, g, g))
@@ -46,7 +46,7 @@ def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None) -> dict
     out = train_dqn_her(
         encoder, env_kwargs=env_kwargs, total_steps=args.steps + warmup, num_envs=num_envs,
         steps_per_batch=1 if num_envs == 1 else args.steps_per_batch, warmup_steps=warmup,
-        eval_every=10**9, eval_episodes=1, autocast=autocast, timings=timings,
+        eval_every=10**9, eval_episodes=1, autocast=autocast, timings=timings, device=device,
     )
     # Only the steps with updates count: the warm-up steps before them only collect.
     warm = timings.pop("warmup")

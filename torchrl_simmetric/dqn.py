@@ -194,7 +194,8 @@ def train_dqn_her(
     checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
     state = None
     if resume and checkpoint_path is not None and checkpoint_path.exists():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=False)
+        # On the CPU: the RNG states must stay CPU tensors; load_state_dict moves the rest.
+        state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
     start = 0 if state is None else int(state["steps"])
     # A resumed run draws new episodes: reseed the env stream from the step count.
     env_seed = seed if start == 0 else seed + 1_000_000 + start
@@ -202,7 +203,11 @@ def train_dqn_her(
     env = codec.make_env(batch_size=(num_envs,), seed=env_seed, device=device)
     eval_env = codec.make_env(batch_size=(eval_episodes,), seed=seed + 10_000, device=device)
     actor = make_q_actor(env, encoder, autocast=autocast).to(device)
-    exploration = EGreedyModule(env.action_spec, eps_init=eps_init, eps_end=eps_end, annealing_num_steps=eps_steps)
+    # On the env's device: a policy with a buffer elsewhere makes the collector act with a copy
+    # of it, whose epsilon the schedule below would never reach.
+    exploration = EGreedyModule(
+        env.action_spec, eps_init=eps_init, eps_end=eps_end, annealing_num_steps=eps_steps, device=device
+    )
     policy = TensorDictSequential(actor, exploration)
     rb = GoalReplayBuffer(
         LazyTensorStorage(capacity), env_name=env_name, env_kwargs=env.constructor_kwargs, strategy=strategy,
@@ -233,6 +238,8 @@ def train_dqn_her(
         steps, updates_due, last_eval = state["steps"], state["updates_due"], state["last_eval"]
         elapsed, last_loss = state["wall_s"], state["last_loss"]
         torch.set_rng_state(state["torch_rng"])
+        if state.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
 
     def save_checkpoint():
         if checkpoint_path is None:
@@ -243,6 +250,7 @@ def train_dqn_her(
             "returns": list(returns), "history": history, "actor": actor.state_dict(),
             "loss": loss.state_dict(), "exploration": exploration.state_dict(),
             "optimizer": optim.state_dict(), "buffer": rb.state_dict(), "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
         }, checkpoint_path)
 
     collector = Collector(

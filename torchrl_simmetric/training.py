@@ -97,7 +97,8 @@ def train_stage(
     start_step = 0
     metrics: dict[str, float] = {}
     if resume and checkpoint_path.exists():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=False)
+        # On the CPU: the RNG states must stay CPU tensors; load_state_dict moves the rest.
+        state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
         if state.get("stage") != stage.name:
             raise RuntimeError(
                 f"{checkpoint_path} is a checkpoint of stage {state.get('stage')!r}, not "

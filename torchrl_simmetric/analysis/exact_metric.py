@@ -88,6 +88,7 @@ def exact_obstacle_attention(
     Returns:
         float64 ``[K]``.
     """
+    obstacles, agent, cells = obstacles.cpu(), agent.cpu(), cells.cpu()  # the tabular MDP is solved on the CPU
     height, width = obstacles.shape
     n = height * width
     device = next(base_encoder.parameters()).device

@@ -21,7 +21,7 @@ def motion_direction(velocity: torch.Tensor) -> list[str]:
     """The Fig. 5 group of each velocity ``[N, 2]``: the axis direction it is closest to."""
     names = list(DIRECTIONS)
     axes = torch.tensor([DIRECTIONS[k] for k in names])
-    return [names[i] for i in (velocity.float() @ axes.t()).argmax(-1).tolist()]
+    return [names[i] for i in (velocity.float().cpu() @ axes.t()).argmax(-1).tolist()]
 
 
 @torch.no_grad()
@@ -52,6 +52,8 @@ def egocentric_attention(
     Returns:
         float32 ``[N, 2 R + 1, 2 R + 1]``, NaN where no cell was tested.
     """
+    # Rendered on the CPU; `encode` moves the frames to the encoder's device.
+    obstacles, frame_positions = obstacles.cpu(), frame_positions.cpu()
     n, size = obstacles.shape[0], obstacles.shape[-1]
     k = frame_positions.shape[1]
     radius = int(math.ceil(view_size / 2))
@@ -108,6 +110,7 @@ def towards_share(attention: torch.Tensor, velocity: torch.Tensor, min_speed: fl
     offset has a positive dot product with the velocity, divided by that over cells with a
     non-zero dot product (the two half-planes); averaged over states. 0.5 means no preference.
     """
+    attention, velocity = attention.cpu(), velocity.cpu()
     n, width, _ = attention.shape
     radius = width // 2
     offsets = torch.stack(torch.meshgrid(torch.arange(width), torch.arange(width), indexing="ij"), -1).float() - radius

@@ -77,7 +77,9 @@ def make_expert_policy(env, epsilon: float) -> TensorDictSequential:
     if not 0.0 <= float(epsilon) <= 1.0:
         raise ValueError(f"epsilon must lie in [0, 1], got {epsilon!r}.")
     eps = float(epsilon)
-    greedy = EGreedyModule(env.action_spec, eps_init=eps, eps_end=eps, annealing_num_steps=1)
+    # On the env's device: otherwise a collector on that device acts with a copy of the policy,
+    # whose expert would ask a stale copy of the env.
+    greedy = EGreedyModule(env.action_spec, eps_init=eps, eps_end=eps, annealing_num_steps=1, device=env.device)
     return TensorDictSequential(ExpertPolicy(env), greedy)
 
 
