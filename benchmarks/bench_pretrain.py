@@ -1,7 +1,7 @@
 """Pretraining throughput: both stages through the library's loop beside the bare passes of
 the same networks, fp32 and bf16 autocast side by side in one run.
 
-    python benchmarks/bench_pretrain.py [--steps 30] [--env nav2d|point_mass] [--transitions 20000]
+    python benchmarks/bench_pretrain.py [--steps 10] [--env nav2d|point_mass] [--transitions 20000]
 
 "library" is ``torchrl_simmetric.training.train_stage`` running the recipe's stage (built by
 ``single_step_stage`` / ``multi_step_stage`` from ``configs/pretrain.yaml``): sampling and

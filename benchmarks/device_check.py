@@ -14,7 +14,7 @@ Checks, each reported as ok / FAILED with its time (the script exits 1 if any fa
 - ``recipes/reproduce.py device=...`` on a tiny Nav2D and a tiny point-mass problem (collect,
   pretrain psi and phi with the analysis, DQN+HER for the three inits, the figure and tables).
 
-On this 2-core CPU with ``--device cpu`` it takes about 4 minutes; on a GPU machine less.
+On this 2-core CPU with ``--device cpu`` it takes about a minute.
 """
 from __future__ import annotations
 
@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_dqn import measure, problem  # noqa: E402
 
+from torchrl_simmetric.config import list_override  # noqa: E402
 from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
 
 def run_check(name: str, fn, results: list) -> None:
@@ -84,8 +85,7 @@ def reproduce(env_name: str, dev: torch.device, out: Path, env_overrides, pretra
     cmd = [
         sys.executable, str(ROOT / "recipes" / "reproduce.py"), f"env={env_name}", f"device={dev}",
         f"out_dir={out}", "seeds=[0]", "n_jobs=1", "progress=false", *env_overrides,
-        "pretrain_overrides=[" + ",".join(f'"{o}"' for o in pretrain) + "]",
-        "dqn_overrides=[" + ",".join(f'"{o}"' for o in dqn) + "]",
+        list_override("pretrain_overrides", pretrain), list_override("dqn_overrides", dqn),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2500:]

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from torchrl_simmetric.config import list_override
 from torchrl_simmetric.data import load_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,17 +39,18 @@ def test_collect_recipe_reports_bad_input_before_work(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+TINY_NAV2D = ["env.grid_size=8", "env.num_obstacles=3", "env.min_goal_dist=4", "env.max_steps=20", "progress=false"]
+TINY_PRETRAIN = ["num_transitions=3000", "num_envs=32", "single_step.steps=5", "multi_step.steps=5", "batch_size=16",
+                 "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]", "analysis.num_states=2",
+                 "analysis.tsne_states=40"]
+
+
 def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     out = tmp_path / "rep"
-    pretrain = ["num_transitions=3000", "num_envs=32", "single_step.steps=5", "multi_step.steps=5",
-                "batch_size=16", "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]",
-                "analysis.num_states=2", "analysis.tsne_states=40"]
     dqn = ["total_steps=80", "warmup_steps=20", "eval.every=40", "eval.episodes=4"]
     proc = run_recipe(
-        "reproduce.py", f"out_dir={out}", "seeds=[0,1]", "n_jobs=2", "env.grid_size=8",
-        "env.num_obstacles=3", "env.min_goal_dist=4", "env.max_steps=20", "progress=false",
-        "pretrain_overrides=[" + ",".join(f'"{o}"' for o in pretrain) + "]",
-        "dqn_overrides=[" + ",".join(f'"{o}"' for o in dqn) + "]",
+        "reproduce.py", f"out_dir={out}", "seeds=[0,1]", "n_jobs=2", *TINY_NAV2D,
+        list_override("pretrain_overrides", TINY_PRETRAIN), list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in ("figure2.png", "results.md", "results.json", "pretrain/multi_step_encoder.pt"):
@@ -57,6 +59,20 @@ def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     assert runs == ["multi_step_0", "multi_step_1", "none_0", "none_1", "single_step_0", "single_step_1"]
     results = json.loads((out / "results.json").read_text())
     assert set(results) == {"multi_step", "single_step", "none"} and results["none"]["seeds"] == 2
+
+
+def test_reproduce_takes_a_launcher_without_n_jobs(tmp_path):
+    """Another Hydra launcher (a cluster's submitit_slurm has no n_jobs; here the basic one)
+    gets the sweep without the joblib-only option."""
+    out = tmp_path / "rep_basic"
+    dqn = ["total_steps=40", "warmup_steps=20", "eval.every=40", "eval.episodes=2"]
+    proc = run_recipe(
+        "reproduce.py", f"out_dir={out}", "launcher=basic", "seeds=[0]", "inits=[none]", *TINY_NAV2D,
+        list_override("pretrain_overrides", TINY_PRETRAIN), list_override("dqn_overrides", dqn),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "hydra.launcher.n_jobs" not in proc.stdout
+    assert (out / "dqn" / "none_0" / "summary.json").exists() and (out / "figure2.png").exists()
 
 
 def test_reproduce_runs_on_the_point_mass(tmp_path):
@@ -70,8 +86,7 @@ def test_reproduce_runs_on_the_point_mass(tmp_path):
         "reproduce.py", "env=point_mass", f"out_dir={out}", "seeds=[0]", "n_jobs=2", "env.grid_size=6",
         "env.num_obstacles=3", "env.min_goal_dist=3", "env.max_steps=30", "env.image_size=24",
         "env.view_size=4.0", "progress=false",
-        "pretrain_overrides=[" + ",".join(f'"{o}"' for o in pretrain) + "]",
-        "dqn_overrides=[" + ",".join(f'"{o}"' for o in dqn) + "]",
+        list_override("pretrain_overrides", pretrain), list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in ("figure2.png", "results.md", "pretrain/figure5.png", "dqn/multi_step_0/summary.json"):

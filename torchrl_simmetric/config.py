@@ -6,7 +6,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["collect_from_config", "env_kwargs", "open_run_dir", "resolve_device", "to_yaml"]
+__all__ = ["collect_from_config", "env_kwargs", "list_override", "open_run_dir", "resolve_device", "to_yaml"]
 
 #: Keys of an ``env`` config group that are not constructor arguments.
 _ENV_META_KEYS = ("name", "dataset_epsilon")
@@ -17,6 +17,13 @@ def env_kwargs(env_cfg: DictConfig | dict) -> dict[str, Any]:
     ``dataset_epsilon``)."""
     cfg = OmegaConf.to_container(env_cfg, resolve=True) if isinstance(env_cfg, DictConfig) else dict(env_cfg)
     return {k: v for k, v in cfg.items() if k not in _ENV_META_KEYS}
+
+
+def list_override(key: str, overrides: list[str]) -> str:
+    """One Hydra command-line override that sets ``key`` to a list of override strings, e.g.
+    ``list_override("dqn_overrides", ["total_steps=80"])`` -> ``dqn_overrides=["total_steps=80"]``
+    (how ``recipes/reproduce.py`` takes the overrides it passes on to the other recipes)."""
+    return f"{key}=[" + ",".join(f'"{o}"' for o in overrides) + "]"
 
 
 def resolve_device(device: str | None) -> torch.device:

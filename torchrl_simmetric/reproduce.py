@@ -3,7 +3,8 @@
 Each stage is the project's own recipe run as a subprocess with the same preset and env
 overrides, so that the comparison is exactly what a user would get by hand: pretraining
 (``recipes/pretrain.py``, which collects its dataset), then the DQN+HER runs for every init and
-seed as one Hydra multirun (``recipes/dqn_her.py --multirun``, joblib launcher), then the
+seed as one Hydra multirun (``recipes/dqn_her.py --multirun``, the joblib launcher by default,
+``launcher=submitit_slurm`` on a cluster), then the
 figure and the tables from the runs' histories.
 """
 from __future__ import annotations
@@ -59,11 +60,14 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
     sweep = root / "dqn"
     inits = ",".join(cfg.inits)
     seeds = ",".join(str(s) for s in cfg.seeds)
+    # joblib runs n_jobs here, each with its share of the cores; another launcher (a cluster's
+    # submitit_slurm) takes its own options through dqn_overrides.
+    local = cfg.launcher == "joblib"
     _run([sys.executable, str(RECIPES / "dqn_her.py"), "--multirun", f"hydra/launcher={cfg.launcher}",
-          f"hydra.launcher.n_jobs={cfg.n_jobs}", f"hydra.sweep.dir={root / '.hydra_sweep'}", *common,
-          f"init={inits}", f"seed={seeds}", f"encoder_path={pretrain_dir}",
+          *([f"hydra.launcher.n_jobs={cfg.n_jobs}"] if local else []), f"hydra.sweep.dir={root / '.hydra_sweep'}",
+          *common, f"init={inits}", f"seed={seeds}", f"encoder_path={pretrain_dir}",
           f"out_dir={sweep}/${{init}}_${{seed}}", "resume=true", "progress=false", *list(cfg.dqn_overrides)],
-         threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)))
+         threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)) if local else None)
 
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)
