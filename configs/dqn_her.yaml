@@ -10,8 +10,9 @@ defaults:
 init: none                # none | single_step (psi) | multi_step (phi): the Q-network's encoder
 encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=none)
 finetune: true            # whether the encoder trains with the Q head
-latent_scale: none        # none (paper) | unit: scale a pretrained encoder's output by one factor
-                          # so its latents vary with std 1 (distances keep their ratios)
+latent_scale: none        # none (paper) | unit: scale the encoder's output (pretrained, or the fresh
+                          # one of init=none) by one factor so its latents vary with std 1 (distances
+                          # keep their ratios)
 
 total_steps: 100_000      # env steps
 collector:

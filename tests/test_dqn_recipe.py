@@ -54,6 +54,9 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     assert summary["latent_factor"] is None  # latent_scale=none: the encoder as trained
     scaled = run_dqn_her(config("init=multi_step", f"encoder_path={run}", "latent_scale=unit", f"out_dir={tmp_path / 'b'}"))
     assert scaled["latent_factor"] > 0 and scaled["env_steps"] >= 120
+    # A fresh encoder (init=none) is scaled the same way: its latents barely vary either.
+    fresh = run_dqn_her(config("init=none", "latent_scale=unit", f"out_dir={tmp_path / 'c'}"))
+    assert fresh["latent_factor"] > 1
 
 
 @pytest.mark.parametrize(

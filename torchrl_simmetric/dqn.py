@@ -406,7 +406,7 @@ def run_dqn_her(cfg) -> dict:
             )
         encoder.train()
     latent_factor = None
-    if cfg.latent_scale == "unit" and cfg.init != "none":
+    if cfg.latent_scale == "unit":
         worlds = codec.make_env(batch_size=(256,), seed=int(cfg.seed) + 20_000)
         latent_factor = rescale_latent(encoder, worlds.reset()["observation"])
     if not cfg.finetune:
