@@ -37,6 +37,7 @@ from bench_dqn import measure, problem  # noqa: E402
 from torchrl_simmetric.config import list_override  # noqa: E402
 from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
 
+
 def run_check(name: str, fn, results: list) -> None:
     """Run one check, recording ok / FAILED, its time and what it returned (or the traceback);
     a check that fails does not stop the others."""
@@ -109,7 +110,8 @@ def main() -> None:
         for env in envs:
             check_env_specs(env, seed=0)
             td = env.rollout(5, break_when_any_done=False)
-            wrong = [k for k, v in td.items(True, True) if v.device != dev]
+            # By type: the env reports "cuda:0" for a device given as "cuda".
+            wrong = [k for k, v in td.items(True, True) if v.device.type != dev.type]
             assert not wrong, f"{type(env).__name__}: not on {dev}: {wrong}"
 
     def nav2d_rates():
@@ -127,6 +129,8 @@ def main() -> None:
             share = 1 - (t["network_forward"] + t["backward"]) / t["total"]
             rate = t["env_steps"] / t["total"]
             lines.append(f"  {d}: {rate:.1f} env steps/s, {100 * share:.1f} % outside the network")
+        if dev.type == "cuda":  # the parts are timed on the host, without synchronising the device
+            lines.append("  (on cuda the forward/backward split is not synchronised: the share is indicative)")
         return "\n".join(lines)
 
     results: list = []
