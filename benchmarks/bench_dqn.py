@@ -21,20 +21,19 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from torchrl_simmetric.config import env_kwargs
 from torchrl_simmetric.dqn import train_dqn_her
 from torchrl_simmetric.modules import CoordConvEncoder
 
 PARTS = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "bookkeeping")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-ENV_KEYS = ("grid_size", "num_obstacles", "obstacle_diameter", "min_goal_dist", "max_steps", "layout")
 
 
 def problem(name: str) -> dict:
     """The Nav2D constructor arguments of a preset: the env config, with the preset's overrides."""
     env = OmegaConf.load(CONFIGS / "env" / "nav2d.yaml")
     preset = OmegaConf.load(CONFIGS / "preset" / f"{name}.yaml")
-    env = OmegaConf.merge(env, preset.get("env", {}))
-    return {key: env[key] for key in ENV_KEYS}
+    return env_kwargs(OmegaConf.merge(env, preset.get("env", {})))
 
 
 def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None, device="cpu") -> dict:
