@@ -24,6 +24,7 @@ from omegaconf import OmegaConf
 from torchrl_simmetric.config import env_kwargs
 from torchrl_simmetric.dqn import train_dqn_her
 from torchrl_simmetric.modules import CoordConvEncoder
+from torchrl_simmetric.training import resolve_autocast
 
 PARTS = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "bookkeeping")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -64,6 +65,8 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4])
     parser.add_argument("--steps-per-batch", type=int, default=4, help="collector steps per batch when num_envs > 1")
     args = parser.parse_args()
+    used, reason = resolve_autocast("auto", torch.device("cpu"))
+    print(f"autocast=auto (the recipe's default) would use {used} on this machine: {reason}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.steps} steps after warm-up, "
           "1 update per env step")
     header = (f"{'problem':>14} {'envs':>4} {'autocast':>8} {'steps/s':>8} {'outside net':>11}  "

@@ -29,7 +29,7 @@ from hydra import compose, initialize_config_dir
 from torchrl_simmetric.config import collect_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
 from torchrl_simmetric.pretrain import build_encoder, multi_step_stage, single_step_stage
-from torchrl_simmetric.training import autocast_context, train_stage
+from torchrl_simmetric.training import autocast_context, resolve_autocast, train_stage
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -112,6 +112,8 @@ def main() -> None:
     args = parser.parse_args()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         cfg = compose("pretrain", overrides=[f"env={args.env}", f"num_transitions={args.transitions}", "progress=false"])
+    used, reason = resolve_autocast("auto", torch.device("cpu"))
+    print(f"autocast=auto (the recipe's default) would use {used} on this machine: {reason}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {args.env}, batch {cfg.batch_size}, "
           f"median of {args.rounds} alternating rounds of {args.steps} steps")
     with tempfile.TemporaryDirectory() as tmp:

@@ -20,7 +20,9 @@ collector:
   steps_per_batch: 1      # collector steps per batch (frames per batch = num_envs x this)
 updates_per_step: 1.0     # gradient updates per env step
 batch_size: 32            # paper: 32
-autocast: bf16            # none | bf16: the encoder under bf16 autocast (the Q head stays fp32)
+autocast: auto            # the encoder's precision (the Q head stays fp32). auto: bf16 where the
+                          # device runs it natively (CUDA with bf16, a CPU with amx_bf16/avx512_bf16),
+                          # fp32 elsewhere (emulated bf16 is slower); bf16 | none force it
 lr: 1e-4                  # paper: 1e-4
 gamma: 0.99               # paper: 0.99
 tau: 0.005                # paper: 0.005 (SoftUpdate)

@@ -22,6 +22,8 @@ single_step:                # psi + inverse model ID, eq. 5
                             # ~0.98 after a plateau of ~1,100 steps at this lr
   lr: 2e-4                  # paper: 2e-4
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
+  from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
+                            # and train only phi, e.g. to compare multi-step variants on one psi
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   steps: 2_300              # paper: 500_000 (preset=paper)
   lr: 1e-4                  # paper: 1e-4
@@ -29,12 +31,24 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   gamma: 0.75               # paper: 0.75
   action_reduction: mean    # paper: mean; max = bisimulation-style
   pairs: all                # paper: all B x B pairs; permutation = DBC-style
-  distance_loss: mse        # paper eq. 3: mse; released code: smooth_l1
-  transition: deterministic # or gaussian (closed-form W2)
+  distance_loss: mse        # paper eq. 3: mse; released code: smooth_l1; relative | log (see README)
+  transition: deterministic # or gaussian (closed-form W2; latent_model only)
+  targets: latent_model     # paper: latent_model (forward model P, eq. 4) | successors (the true next
+                            # observation of every action, no model) | same_action (pairs with equal
+                            # stored actions) | coupled_walk (n-step sample along a shared random walk)
+  walk_steps: 4             # coupled_walk: steps of the walk (the bootstrapped tail weighs gamma^n)
+  walk_groups: 1            # coupled_walk: random action sequences per batch (pairs within one only)
+  reset_model_every: null   # latent_model: re-initialise P every N steps (null: never, the paper)
+  partners:                 # extra pair terms, each with its weight (0: off, the paper), e.g.
+    obstacle: 0.0           # multi_step.partners.obstacle=10: the state vs. the same state with one
+    move: 0.0               # more obstacle; move: vs. the agent one cell away (Nav2D)
+  relative_floor: 1e-3      # distance_loss=relative|log: floor e, in units of the mean target
   base_scale: batch_mean    # deviation: paper uses none; C / batch mean keeps the target's
                             # scale near 1, without which phi learns no picture in a CPU
                             # budget (see README)
-autocast: bf16              # none | bf16: bf16 is several times faster on this CPU
+autocast: auto              # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU
+                            # with amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16
+                            # is slower than fp32); bf16 | none force it
 log_every: 50
 checkpoint_every: 250
 logger: csv                 # csv | tensorboard | none
@@ -42,6 +56,9 @@ analysis:
   enabled: true
   num_states: 48            # states for the attention maps (each costs H*W encoder passes)
   tsne_states: 600          # corridor states for the t-SNE
+  exact_states: 4           # Nav2D: the yardstick of phi's fidelity to the exact metric of eq. 2 (0: skip),
+  exact_cells_per_distance: 2  # in this many states, cells per L1 distance 1-8; ~15-40 s a state on
+                            # 20 x 20 and ~2-4 s on 10 x 10 (2-core CPU): it encodes H*W states per cell
 seed: 0
 device: cpu
 out_dir: outputs/pretrain/${env.name}_${now:%Y-%m-%d_%H-%M-%S}

@@ -42,7 +42,7 @@ def test_dqn_her_from_scratch_solves_an_empty_8x8_grid():
     out = train_dqn_her(
         encoder, env_kwargs=EMPTY_8x8, total_steps=4000, num_envs=4, steps_per_batch=4, lr=1e-3,
         eps_steps=1000, eval_every=500, warmup_steps=200, strategy="future", seed=0,
-        autocast="bf16",  # the recipe's default
+        autocast="auto",  # the recipe's default
     )
     assert out["env_steps"] >= 4000
     assert out["best_eval_success_rate"] >= 0.9, out["history"]

@@ -43,6 +43,8 @@ def test_recipe_writes_the_contract_summary(tmp_path):
     for key in ("env_steps", "final_success_rate", "eval_success_rate", "wall_s"):
         assert key in summary
     assert summary["env_steps"] >= 120 and summary["seed"] == 1
+    assert summary["autocast"]["requested"] == "auto" and summary["autocast"]["used"] in ("bf16", "none")
+    assert f"autocast=auto -> {summary['autocast']['used']} ({summary['autocast']['reason']})" in proc.stdout
     assert (out / "logs" / "dqn_her" / "scalars" / "eval_success_rate.csv").exists()
 
 
@@ -66,6 +68,7 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
         (["init=both"], ValueError, "init must be none, single_step or multi_step"),
         (["buffer.strategy=last"], ValueError, "unknown HER strategy 'last'"),
         (["latent_scale=big"], ValueError, "latent_scale must be none or unit"),
+        (["autocast=bfloat16"], ValueError, "autocast must be one of auto, bf16"),
     ],
 )
 def test_bad_input_fails_before_training(tmp_path, overrides, error, match):

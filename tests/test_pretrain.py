@@ -48,6 +48,7 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
         assert (out / name).exists(), name
     summary = json.loads((out / "summary.json").read_text())
     assert summary["single_step"]["steps"] == 10 and summary["multi_step"]["steps"] == 10
+    assert summary["autocast"]["requested"] == "auto" and summary["autocast"]["used"] in ("bf16", "none")
     assert "attention_by_distance" in summary["analysis"] and "corridor" in summary["analysis"]
     spread = summary["analysis"]["latent_spread"]
     assert set(spread) == {"single_step", "multi_step"} and all(0 < v < float("inf") for v in spread.values())
@@ -55,11 +56,10 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     from torchrl_simmetric.analysis.report import main as analysis_cli
 
     analysis_cli([str(out), "--num-states", "2", "--tsne-states", "40", "--exact-states", "1"])
-    exact = json.loads((out / "analysis.json").read_text())["exact_attention"]
-    assert set(exact["by_distance"]) == {"exact", "single_step", "multi_step"}
-    assert len(exact["by_distance"]["exact"]) == 8 and exact["by_distance"]["exact"][0] > 0
-    assert exact["table"].count("\n") == 9  # header, rule, 8 distances
-    assert exact["corridor"]["num_states"] == 1 and exact["corridor"]["blocking"] > 0
+    yard = json.loads((out / "analysis.json").read_text())["yardstick"]
+    assert yard["num_states"] == 1 and len(yard["ratio"]) == 8 and yard["ratio"][0] > 0
+    assert yard["table"].count("\n") == 9  # header, rule, 8 distances
+    assert yard["corridor"]["exact_detail"]["num_states"] == 1 and yard["corridor"]["exact_detail"]["blocking"] > 0
     for kind in ("single_step", "multi_step"):
         encoder = load_encoder(out, kind)
         assert encoder(torch.zeros(3, 3, 8, 8)).shape == (3, 16)
@@ -102,6 +102,7 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
         ("multi_step.gamma=0", "multi_step.gamma must lie in"),
         ("multi_step.tau=0", "multi_step.tau must lie in"),
         ("multi_step.tau=1.5", "multi_step.tau must lie in"),
+        ("autocast=bfloat16", "autocast must be one of auto, bf16"),
     ]:
         with pytest.raises(ValueError, match=match):
             run_pretraining(config(override, f"out_dir={out}"))
@@ -146,3 +147,43 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
     saved = torch.load(path, weights_only=False)
     assert saved["step"] == 5 and torch.isfinite(saved["loss_module"]["w"]).all()
     assert not torch.isfinite(module.w).all()  # the NaN did reach the parameters: the checkpoint is what is left
+
+
+@pytest.mark.parametrize("overrides", [
+    ["multi_step.targets=successors", "multi_step.partners.obstacle=2", "multi_step.partners.move=1",
+     "multi_step.distance_loss=log"],
+    ["multi_step.targets=coupled_walk", "multi_step.walk_steps=2", "multi_step.partners.obstacle=1"],
+    ["multi_step.targets=same_action"],
+])
+def test_target_modes_train_from_the_dataset(tmp_path, dataset, overrides):
+    """Each target mode runs from the recipe's config on a real dataset: the batches carry what
+    the mode reads, the pair terms are logged, no forward model is built without latent_model."""
+    summary = run_pretraining(config(f"dataset={dataset}", "single_step.steps=2", "multi_step.steps=5",
+                                     "analysis.enabled=false", f"out_dir={tmp_path / 'r'}", *overrides))
+    ms = summary["multi_step"]
+    assert ms["steps"] == 5 and "loss_forward" not in ms
+    for name in ("obstacle", "move"):
+        if f"partners.{name}" in " ".join(overrides):
+            assert ms[f"loss_{name}_pairs"] >= 0 and ms[f"{name}_target_distance"] > 0
+
+
+def test_forward_model_reset_hook(dataset, tmp_path):
+    """multi_step.reset_model_every=N re-initialises P (and its Adam state) every N steps."""
+    from torchrl_simmetric.data import load_dataset
+    from torchrl_simmetric.modules import CoordConvEncoder
+    from torchrl_simmetric.pretrain import multi_step_stage
+
+    cfg = config(f"dataset={dataset}", "multi_step.reset_model_every=3")
+    small = dict(latent_dim=16, hidden_channels=(8, 8, 8, 8, 8))
+    psi, phi = CoordConvEncoder((3, 8, 8), **small), CoordConvEncoder((3, 8, 8), **small)
+    stage = multi_step_stage(cfg, phi, psi.requires_grad_(False), 4, load_dataset(dataset, batch_size=8).sample)
+    (hook,) = stage.hooks
+    model, opt = stage.loss_module.forward_model, stage.optimizers["forward_model"]
+    out = stage.loss_module(stage.sample())
+    out["loss_forward"].backward()
+    opt.step()
+    before = [p.detach().clone() for p in model.parameters()]
+    hook(2)  # not a multiple of 3: nothing happens
+    assert all(torch.equal(a, p) for a, p in zip(before, model.parameters())) and opt.state
+    hook(3)
+    assert not any(torch.equal(a, p) for a, p in zip(before, model.parameters())) and not opt.state

@@ -25,7 +25,7 @@ from torchrl_simmetric.data.dataset import CODECS
 from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.modules import mlp
 from torchrl_simmetric.objectives import FusedSoftUpdate
-from torchrl_simmetric.training import autocast_context
+from torchrl_simmetric.training import autocast_context, resolve_autocast
 from torchrl_simmetric.utils import atomic_save
 
 __all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "rescale_latent", "run_dqn_her", "train_dqn_her"]
@@ -36,18 +36,28 @@ class QNetwork(nn.Module):
     layer of 256 ReLU units (the released code's DQN head).
 
     ``autocast="bf16"`` runs the encoder (nearly all of the compute) under bf16 autocast; the
-    head stays in float32 so that close action values are still told apart.
+    head stays in float32 so that close action values are still told apart. ``"auto"``
+    chooses bf16 or float32 for the device of the observations
+    (:func:`~torchrl_simmetric.training.resolve_autocast`, once per device type).
     """
 
     def __init__(self, encoder: nn.Module, num_actions: int, hidden: int = 256, autocast: str | None = None):
         super().__init__()
-        autocast_context(torch.device("cpu"), autocast)  # validates the name
+        resolve_autocast(autocast, "cpu")  # an unknown name fails here
         self.encoder = encoder
         self.head = mlp(encoder.latent_dim, num_actions, hidden)
         self.autocast = autocast
+        self._resolved: dict[str, str] = {}  # "auto" resolved per device type
+
+    def _autocast_for(self, device: torch.device) -> str | None:
+        if self.autocast != "auto":
+            return self.autocast
+        if device.type not in self._resolved:
+            self._resolved[device.type] = resolve_autocast("auto", device)[0]
+        return self._resolved[device.type]
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        with autocast_context(observation.device, self.autocast):
+        with autocast_context(observation.device, self._autocast_for(observation.device)):
             latent = self.encoder(observation)
         return self.head(latent.float())
 
@@ -179,6 +189,10 @@ def train_dqn_her(
     episodes running at the checkpoint are dropped, and the env stream is reseeded from the
     step count), so a resumed run is a faithful continuation, not a bit-identical replay.
 
+    ``autocast`` is the Q-network's encoder precision: "auto" (bf16 where ``device`` runs it
+    natively, float32 elsewhere: :func:`~torchrl_simmetric.training.resolve_autocast`), "bf16",
+    or "none" / None (float32).
+
     With a ``timings`` dict, seconds are accumulated into it per part of the loop (for
     ``benchmarks/bench_dqn.py``): ``collect`` (env steps + acting), ``buffer_write``,
     ``sample`` (relabelling + rendering), ``loss`` (DQNLoss forward), ``backward``,
@@ -190,6 +204,7 @@ def train_dqn_her(
     only collect), plus ``env_steps``.
     """
     device = torch.device(device)
+    autocast = resolve_autocast(autocast, device)[0]  # "auto": bf16 only where the device runs it natively
     torch.manual_seed(seed)
     checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
     state = None
@@ -382,10 +397,11 @@ def run_dqn_her(cfg) -> dict:
         raise ValueError(f"latent_scale must be none or unit, got {cfg.latent_scale!r}.")
     if cfg.buffer.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {cfg.buffer.strategy!r}: choose one of {list(HER_STRATEGIES)}.")
-    autocast_context(torch.device("cpu"), cfg.autocast)  # an unknown name fails here
     if cfg.env.name not in CODECS:
         raise ValueError(f"unknown env {cfg.env.name!r}: choose env= one of {sorted(CODECS)}.")
     device = resolve_device(cfg.device)
+    autocast, autocast_reason = resolve_autocast(cfg.autocast, device)  # an unknown name fails here
+    print(f"autocast={cfg.autocast} -> {autocast} ({autocast_reason})", flush=True)
     env_kwargs = kwargs_of(cfg.env)
     codec = CODECS[cfg.env.name](env_kwargs)
     probe = codec.make_env(seed=0)
@@ -394,7 +410,7 @@ def run_dqn_her(cfg) -> dict:
         encoder = CoordConvEncoder(
             observation_shape, latent_dim=int(cfg.encoder.latent_dim),
             hidden_channels=list(cfg.encoder.hidden_channels), kernel_sizes=list(cfg.encoder.kernel_sizes),
-            pool_after=list(cfg.encoder.pool_after),
+            pool_after=list(cfg.encoder.pool_after), coordinates=str(cfg.encoder.get("coordinates", "absolute")),
         )
     else:
         encoder = load_encoder(cfg.encoder_path, cfg.init)
@@ -429,7 +445,7 @@ def run_dqn_her(cfg) -> dict:
     out = train_dqn_her(
         encoder, env_kwargs=env_kwargs, env_name=cfg.env.name, total_steps=int(cfg.total_steps), num_envs=int(cfg.collector.num_envs),
         steps_per_batch=int(cfg.collector.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
-        batch_size=int(cfg.batch_size), autocast=cfg.autocast, lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
+        batch_size=int(cfg.batch_size), autocast=autocast, lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
         eps_init=float(cfg.exploration.eps_init), eps_end=float(cfg.exploration.eps_end),
         eps_steps=int(cfg.exploration.eps_steps), capacity=int(cfg.buffer.capacity),
         strategy=cfg.buffer.strategy, her_ratio=float(cfg.buffer.her_ratio),
@@ -441,6 +457,7 @@ def run_dqn_her(cfg) -> dict:
     summary = {k: v for k, v in out.items() if k != "history"}
     summary.update(init=cfg.init, encoder_path=cfg.encoder_path, finetune=bool(cfg.finetune), seed=int(cfg.seed),
                    latent_factor=latent_factor)
+    summary["autocast"] = {"requested": cfg.autocast, "used": autocast, "reason": autocast_reason}
     summary["config"] = OmegaConf.to_container(cfg, resolve=True)
     atomic_write_json(run_dir / "summary.json", summary)
     atomic_write_text(run_dir / "history.json", json.dumps(out["history"], indent=2))

@@ -21,7 +21,7 @@ from torchrl_simmetric.training import Stage, train_stage
 from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
 __all__ = [
-    "ENCODER_KINDS", "build_encoder", "load_encoder", "multi_step_stage", "run_pretraining", "save_encoder",
+    "ENCODER_KINDS", "build_encoder", "load_encoder", "multi_step_data", "multi_step_stage", "run_pretraining", "save_encoder",
     "single_step_stage",
 ]
 
@@ -83,6 +83,7 @@ def build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
         hidden_channels=list(cfg.hidden_channels),
         kernel_sizes=list(cfg.kernel_sizes),
         pool_after=list(cfg.pool_after),
+        coordinates=str(cfg.get("coordinates", "absolute")),
     )
 
 
@@ -110,6 +111,8 @@ def _dataset(cfg: DictConfig, run_dir: Path, device) -> Path:
                 f"env={meta['env']['name']} (the encoder config follows the env), or a {cfg.env.name} dataset."
             )
         return path
+    if cfg.single_step.from_run and (Path(cfg.single_step.from_run) / "dataset" / "meta.json").exists():
+        return Path(cfg.single_step.from_run) / "dataset"  # the data psi was trained on
     path = run_dir / "dataset"
     if not (path / "meta.json").exists():
         collect_from_config(cfg, path, overwrite=True, device=device)
@@ -126,23 +129,63 @@ def single_step_stage(cfg: DictConfig, psi: CoordConvEncoder, num_actions: int, 
     return Stage("single_step", loss, {"adam": torch.optim.Adam(loss.parameters(), lr=float(ss.lr))}, sample, int(ss.steps))
 
 
+def multi_step_data(cfg: DictConfig) -> dict[str, Any]:
+    """What the multi-step stage's batches must carry for ``cfg.multi_step.targets`` and
+    ``partners``: keyword arguments of :func:`~torchrl_simmetric.data.load_dataset`."""
+    ms = cfg.multi_step
+    return {
+        "successors": ms.targets == "successors",
+        "walk_steps": int(ms.walk_steps) if ms.targets == "coupled_walk" else 0,
+        "walk_groups": int(ms.walk_groups),
+        "partners": tuple(_partners(ms)),
+    }
+
+
+def _partners(ms: DictConfig) -> dict[str, float]:
+    """The extra pair terms switched on (weight > 0) in ``multi_step.partners``."""
+    return {name: float(weight) for name, weight in (ms.partners or {}).items() if float(weight) > 0}
+
+
 def multi_step_stage(cfg: DictConfig, phi: CoordConvEncoder, psi: nn.Module, num_actions: int, sample) -> Stage:
     """The multi-step stage of ``cfg`` (the recursive metric, eqs. 2-4 and Algorithm 1)
-    training ``phi`` on the frozen base encoder ``psi``."""
+    training ``phi`` on the frozen base encoder ``psi``; ``sample`` draws batches that carry
+    what :func:`multi_step_data` asks for."""
     ms = cfg.multi_step
     device = next(phi.parameters()).device
-    gaussian = ms.transition == "gaussian"
-    forward_model = (GaussianForwardModel if gaussian else ForwardModel)(phi.latent_dim, num_actions).to(device)
+    forward_model = None
+    if ms.targets == "latent_model":
+        model_class = GaussianForwardModel if ms.transition == "gaussian" else ForwardModel
+        forward_model = model_class(phi.latent_dim, num_actions).to(device)
     loss = RecursiveMetricLoss(
         phi, forward_model, base_encoder=psi, num_actions=num_actions, gamma=float(ms.gamma),
-        action_reduction=ms.action_reduction, pairs=ms.pairs, distance_loss=ms.distance_loss,
-        transition=ms.transition, base_scale=ms.base_scale,
+        targets=ms.targets, action_reduction=ms.action_reduction, pairs=ms.pairs,
+        distance_loss=ms.distance_loss, relative_floor=float(ms.relative_floor), transition=ms.transition,
+        base_scale=ms.base_scale, partners=_partners(ms),
     )
-    optimizers = {
-        "encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr)),
-        "forward_model": torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr)),
-    }
-    return Stage("multi_step", loss, optimizers, sample, int(ms.steps), updater=FusedSoftUpdate(loss, tau=float(ms.tau)))
+    optimizers = {"encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr))}
+    hooks = []
+    if forward_model is not None:
+        optimizers["forward_model"] = torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr))
+        if ms.reset_model_every:
+            hooks.append(_model_reset(forward_model, optimizers["forward_model"], int(ms.reset_model_every)))
+    return Stage("multi_step", loss, optimizers, sample, int(ms.steps), updater=FusedSoftUpdate(loss, tau=float(ms.tau)),
+                 hooks=hooks)
+
+
+def _model_reset(model: nn.Module, optimizer: torch.optim.Optimizer, every: int):
+    """A stage hook that re-initialises the forward model P (and forgets its Adam moments)
+    every ``every`` steps (``multi_step.reset_model_every``)."""
+    if every < 1:
+        raise ValueError(f"multi_step.reset_model_every must be >= 1 or null, got {every}.")
+
+    def hook(step: int) -> None:
+        if step % every == 0:
+            for module in model.modules():
+                if hasattr(module, "reset_parameters"):
+                    module.reset_parameters()
+            optimizer.state.clear()
+
+    return hook
 
 
 def _check_settings(cfg: DictConfig) -> None:
@@ -162,8 +205,12 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
 
     Returns the summary written to ``out_dir/summary.json``.
     """
+    from torchrl_simmetric.training import resolve_autocast
+
     started = time.perf_counter()
     device = resolve_device(cfg.device)
+    autocast, autocast_reason = resolve_autocast(cfg.autocast, device)  # an unknown name fails here
+    print(f"autocast={cfg.autocast} -> {autocast} ({autocast_reason})", flush=True)
     _check_settings(cfg)
     run_dir = open_run_dir(cfg, resume_needs_run=True)
     torch.manual_seed(int(cfg.seed))
@@ -178,16 +225,31 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     logger = _make_logger(cfg, run_dir)
     common = dict(
         device=device, logger=logger, log_every=int(cfg.log_every),
-        checkpoint_every=int(cfg.checkpoint_every), autocast=cfg.autocast,
+        checkpoint_every=int(cfg.checkpoint_every), autocast=autocast,
         resume=bool(cfg.resume), progress=bool(cfg.progress),
     )
-    summary: dict[str, Any] = {"dataset": str(dataset_dir), "env": env_record, "device": str(device)}
+    summary: dict[str, Any] = {
+        "dataset": str(dataset_dir), "env": env_record, "device": str(device),
+        "autocast": {"requested": cfg.autocast, "used": autocast, "reason": autocast_reason},
+    }
 
     # 2. Single-step encoder psi: inverse dynamics (eq. 5).
     ss = cfg.single_step
     psi = build_encoder(observation_shape, cfg.encoder).to(device)
     psi_path = run_dir / "single_step_encoder.pt"
-    if cfg.resume and psi_path.exists():
+    if ss.from_run:  # reuse a finished run's psi: only phi is trained here
+        source = load_encoder(ss.from_run, "single_step")
+        if source.env != env_record:
+            raise ValueError(
+                f"single_step.from_run={ss.from_run} holds a psi trained on {source.env}, but this run's data is "
+                f"{env_record}: pass that run's dataset (dataset=...) and env settings, or train psi here."
+            )
+        psi = source.to(device)  # as it was built there (phi's encoder settings may differ)
+        save_encoder(psi, psi_path, kind="single_step", env=env_record)
+        previous = Path(ss.from_run) / "single_step_summary.json"
+        summary["single_step"] = {"from_run": str(ss.from_run),
+                                  **(json.loads(previous.read_text()) if previous.exists() else {})}
+    elif cfg.resume and psi_path.exists():
         psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
         summary["single_step"] = json.loads((run_dir / "single_step_summary.json").read_text())
     else:
@@ -199,7 +261,8 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     # 3. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
     psi.eval().requires_grad_(False)
     phi = build_encoder(observation_shape, cfg.encoder).to(device)
-    stage = multi_step_stage(cfg, phi, psi, num_actions, rb.sample)
+    rb_phi = load_dataset(dataset_dir, batch_size=int(cfg.batch_size), device=device, **multi_step_data(cfg))
+    stage = multi_step_stage(cfg, phi, psi, num_actions, rb_phi.sample)
     summary["multi_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "multi_step.pt", **common)
     save_encoder(phi, run_dir / "multi_step_encoder.pt", kind="multi_step", env=env_record)
 

@@ -4,3 +4,4 @@ latent_dim: 128           # paper: 128 (the released code's encoder gave 96)
 hidden_channels: [64, 64, 64, 96, 96]
 kernel_sizes: [1, 1, 1, 3, 3, 3]
 pool_after: [1, 1, 1, 2, 2, 1]
+coordinates: absolute     # paper (CoordConv): absolute | agent_relative (offsets from the agent)

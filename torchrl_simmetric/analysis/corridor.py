@@ -37,7 +37,7 @@ def corridor_structure(size: int) -> torch.Tensor:
 @torch.no_grad()
 def exact_corridor_ratio(
     base_encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *,
-    max_states: int = 4, cells: int = 4, gamma: float = 0.75, seed: int = 0,
+    max_states: int = 4, cells: int = 4, gamma: float = 0.75, action_reduction: str = "mean", seed: int = 0,
 ) -> dict:
     """The outside / blocking ratio of :func:`corridor_distances` for the exact metric of eq. 2
     built on ``base_encoder`` (:func:`~torchrl_simmetric.analysis.exact_obstacle_attention`), in
@@ -54,7 +54,8 @@ def exact_corridor_ratio(
         corridor = torch.stack((torch.full((last - first,), row), torch.arange(first + 1, last + 1)), -1)
         for pool, out in ((free_outside, outside), (corridor, inside)):
             pick = pool[torch.randperm(len(pool), generator=gen)[:cells]]
-            out += exact_obstacle_attention(base_encoder, obstacles[i], agent[i], pick, gamma=gamma).tolist()
+            out += exact_obstacle_attention(base_encoder, obstacles[i], agent[i], pick, gamma=gamma,
+                                            action_reduction=action_reduction).tolist()
     outside_mean, blocking = sum(outside) / len(outside), sum(inside) / len(inside)
     return {"outside": outside_mean, "blocking": blocking, "ratio": outside_mean / max(blocking, 1e-12),
             "num_states": len(clear), "cells_per_state": cells}
@@ -62,7 +63,8 @@ def exact_corridor_ratio(
 
 @torch.no_grad()
 def corridor_distances(
-    encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *, max_states: int = 48
+    encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *, max_states: int = 48,
+    autocast: bool = True,
 ) -> dict:
     """How much single obstacles outside and inside the corridor move a representation.
 
@@ -76,20 +78,23 @@ def corridor_distances(
     * ``ratio`` = outside / blocking;
     * ``resampled_outside``: mean latent distance between two clear states, which differ in
       all their outside obstacles (how tight the "clear" cluster of Fig. 4 is).
+
+    ``autocast``: bf16 autocast on the way (:func:`~torchrl_simmetric.analysis.encode`);
+    ``False`` keeps float32, whose rounding is well below one obstacle's effect.
     """
     clear = (block < 0).nonzero().flatten()[:max_states]
     if len(clear) < 2:
         raise ValueError("corridor_distances needs at least 2 clear-corridor states; draw more states.")
     size = obstacles.shape[-1]
     row, first, last = CorridorLayout.geometry(size)
-    attention = obstacle_attention(encoder, obstacles[clear], agent[clear])
+    attention = obstacle_attention(encoder, obstacles[clear], agent[clear], autocast=autocast)
     structure = corridor_structure(size)
     outside = attention[:, ~structure]
     inside = attention[:, row, first + 1 : last + 1]  # distance k = 1 .. last - first
     outside_mean = float(outside[~outside.isnan()].mean())
     by_distance = [float(v) for v in inside.nanmean(0)]
     blocking = float(inside.nanmean())
-    z = encode(encoder, render_observation(obstacles[clear], agent[clear], None))
+    z = encode(encoder, render_observation(obstacles[clear], agent[clear], None), autocast=autocast)
     pairwise = torch.cdist(z, z, p=1)[~torch.eye(len(clear), dtype=torch.bool)]
     return {
         "outside": outside_mean,

@@ -2,12 +2,16 @@
 the corridor t-SNE (Fig. 4) for Nav2D, attention by direction of motion (Fig. 5) for the point
 mass. Also a command line::
 
-    python -m torchrl_simmetric.analysis RUN_DIR [--num-states 64] [--tsne-states 600]
+    python -m torchrl_simmetric.analysis RUN_DIR [--num-states 64] [--tsne-states 600] [--exact-states 8]
+
+Nav2D runs also get the yardstick of phi's fidelity (:func:`yardstick_report`): phi's obstacle
+attention over that of the exact metric it is trained towards.
 """
 from __future__ import annotations
 
 import argparse
 import math
+import time
 from pathlib import Path
 
 import matplotlib
@@ -20,15 +24,16 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
-from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention  # noqa: E402
+from torchrl_simmetric.analysis.exact_metric import fidelity_yardstick, summarise_yardstick  # noqa: E402
 from torchrl_simmetric.envs import Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
 from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
 
-__all__ = ["analyse_point_mass_run", "analyse_run", "attention_table", "main"]
+__all__ = ["analyse_point_mass_run", "analyse_run", "attention_table", "main", "yardstick_report", "yardstick_table"]
 
 NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
-DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123, "exact_states": 0}
+DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123, "exact_states": 8,
+            "exact_cells_per_distance": 4}
 
 
 def _save(fig, path: Path) -> None:
@@ -113,69 +118,86 @@ def _latent_spread(encoders: dict, observations: torch.Tensor, progress: bool) -
     return spread
 
 
-def exact_attention_report(encoders: dict, env_kwargs: dict, *, num_states: int, max_distance: int = 8,
-                           cells_per_distance: int = 2, gamma: float = 0.75, seed: int = 123,
-                           progress: bool = True) -> dict:
-    """phi's obstacle attention beside the exact metric it is trained towards.
+def yardstick_table(summary: dict, num_cells, excluded) -> str:
+    """The per-distance numbers of :func:`summarise_yardstick` (markdown)."""
+    def fmt(v, spec=".3g"):
+        return "-" if v is None else format(v, spec)
 
-    In ``num_states`` random Nav2D states, ``cells_per_distance`` free cells at each L1
-    distance 1..``max_distance`` from the agent get an obstacle; for each, the attention of psi
-    and phi (:func:`obstacle_attention`) and the exact fixed point of eq. 2 built on psi
-    (:func:`exact_obstacle_attention`, the mean reduction, ``gamma``). Each is given in units of
-    its own mean distance between random states (psi's l1 for the exact metric, whose fixed point
-    averages C), so the three compare directly. About 30 s per state on a 2-core CPU.
-    """
+    lines = ["| L1 | cells (excluded) | exact rel | phi rel | psi rel | phi/exact |", "|---|---|---|---|---|---|"]
+    for j in range(len(summary["ratio"])):
+        values = [fmt(summary[k][j]) for k in ("exact_rel", "phi_rel", "psi_rel")] + [fmt(summary["ratio"][j], ".3f")]
+        lines.append(f"| {j + 1} | {int(num_cells[j])} ({int(excluded[j])}) | " + " | ".join(values) + " |")
+    return "\n".join(lines)
+
+
+def yardstick_report(encoders: dict, env_kwargs: dict, *, num_states: int, max_distance: int = 8,
+                     cells_per_distance: int = 4, gamma: float = 0.75, action_reduction: str = "mean",
+                     seed: int = 123, corridor_phi: dict | None = None, progress: bool = True) -> dict:
+    """The yardstick of phi's fidelity: its obstacle attention over that of the exact fixed
+    point of eq. 2 on psi, both in units of a one-cell move of the agent
+    (:func:`fidelity_yardstick`, :func:`summarise_yardstick`), in ``num_states`` random Nav2D
+    states, beside Fig. 4's outside / blocking ratio of phi (``corridor_phi``, from
+    :func:`corridor_distances`) and of the exact metric (:func:`exact_corridor_ratio`, up to 4
+    clear corridors). A few seconds per state on a 10 x 10 grid (2-core CPU)."""
+    started = time.perf_counter()
     psi, phi = encoders["single_step"], encoders["multi_step"]
     env = Nav2DEnv(**env_kwargs, batch_size=(num_states,), seed=seed)
     td = env.reset()
-    obstacles, agent, goal = td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"]
-    masked = td["observation"].clone()
-    masked[:, 2] = -1.0  # as in training
-    scale = {}
-    for kind, enc in (("single_step", psi), ("multi_step", phi)):
-        z = encode(enc, masked)
-        scale[kind] = float(torch.cdist(z, z, p=1).sum() / max(num_states * (num_states - 1), 1))
-    learned = {kind: obstacle_attention(enc, obstacles, agent, goal) for kind, enc in encoders.items()}
-    gen = torch.Generator().manual_seed(seed)
-    rows = {d: {"exact": [], "single_step": [], "multi_step": []} for d in range(1, max_distance + 1)}
-    for i in range(num_states):
-        free = (~obstacles[i]).nonzero()
-        dist = (free - agent[i]).abs().sum(-1)
-        for d in rows:
-            cand = free[(dist == d) & ~(free == goal[i]).all(-1)]
-            if not len(cand):
-                continue
-            pick = cand[torch.randperm(len(cand), generator=gen)[:cells_per_distance]]
-            exact = exact_obstacle_attention(psi, obstacles[i], agent[i], pick, gamma=gamma)
-            rows[d]["exact"] += (exact / scale["single_step"]).tolist()
-            for kind in encoders:
-                rows[d][kind] += (learned[kind][i, pick[:, 0], pick[:, 1]] / scale[kind]).tolist()
-    means = {key: [sum(rows[d][key]) / len(rows[d][key]) if rows[d][key] else math.nan for d in rows]
-             for key in ("exact", *encoders)}
-    lines = ["| L1 distance | exact metric on psi | phi | psi | exact / d=1 | phi / d=1 | psi / d=1 |",
-             "|---|---|---|---|---|---|---|"]
-    for j, d in enumerate(rows):
-        lines.append(f"| {d} | " + " | ".join(f"{means[k][j]:.3g}" for k in ("exact", "multi_step", "single_step"))
-                     + " | " + " | ".join(f"{means[k][j] / means[k][0]:.3f}" if means[k][0] else "nan"
-                                          for k in ("exact", "multi_step", "single_step"))
-                     + " |")
-    table = "\n".join(lines)
+    raw = fidelity_yardstick(psi, phi, td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"],
+                             max_distance=max_distance, cells_per_distance=cells_per_distance, gamma=gamma,
+                             action_reduction=action_reduction, seed=seed)
+    summary = summarise_yardstick(raw["exact_rel"], raw["phi_rel"], raw["psi_rel"])
+    record = {
+        "num_states": num_states, "cells_per_distance": cells_per_distance, "gamma": gamma,
+        "action_reduction": action_reduction, "distances": list(range(1, max_distance + 1)),
+        **summary,
+        "num_cells": raw["num_cells"].tolist(), "excluded": raw["excluded"].tolist(),
+        "per_state": {k: [[None if math.isnan(v) else v for v in row] for row in raw[k].tolist()]
+                      for k in ("exact_rel", "phi_rel", "psi_rel")},
+    }
+    size = int(env_kwargs["grid_size"])
+    corridor = {"phi": None if corridor_phi is None else corridor_phi["ratio"], "exact": None}
+    if size >= 8:
+        obstacles_c, agent_c, block = corridor_states(
+            64, grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]), seed=seed
+        )
+        exact = exact_corridor_ratio(psi, obstacles_c, agent_c, block, max_states=min(4, num_states), gamma=gamma,
+                                     action_reduction=action_reduction)
+        corridor.update(exact=exact["ratio"], exact_detail=exact)
+    record["corridor"] = corridor
+    record["seconds"] = round(time.perf_counter() - started, 1)
+    record["table"] = yardstick_table(summary, raw["num_cells"], raw["excluded"])
     if progress:
-        print(f"Obstacle attention against the exact metric ({num_states} states, in units of each "
-              "representation's mean distance between random states):")
-        print(table)
-    by_distance = {k: [None if math.isnan(v) else v for v in values] for k, values in means.items()}
-    return {"num_states": num_states, "by_distance": by_distance, "scale": scale, "table": table}
+        def fmt(v, spec=".3g"):
+            return "n/a" if v is None else format(v, spec)
+
+        print(f"Yardstick of phi's fidelity: obstacle attention of phi and of the exact metric on psi (eq. 2, "
+              f"gamma={gamma}, {action_reduction}), each in units of its distance to the same state with the agent "
+              f"moved one cell; geometric means over {num_states} states, up to {cells_per_distance} cells per "
+              "distance (excluded: exact attention ~0):")
+        print(record["table"])
+        print(f"worst |log2(phi/exact)| over L1 1-6: {fmt(summary['worst_abs_log2'], '.3f')} (at L1 "
+              f"{summary['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
+              f"{fmt(corridor['phi'])}, exact {fmt(corridor['exact'])} | far/near (L1 6-8 / L1 1): phi "
+              f"{fmt(summary['phi_far_near'])} (target <= 0.1), exact {fmt(summary['exact_far_near'])} | "
+              f"{record['seconds']} s")
+    return record
+
+
+def _run_metric(run_dir: Path) -> tuple[float, str]:
+    """``multi_step.gamma`` and ``action_reduction`` of a run (its ``config.yaml``), else the paper's."""
+    path = run_dir / "config.yaml"
+    ms = OmegaConf.load(path).get("multi_step", {}) if path.exists() else {}
+    return float(ms.get("gamma", 0.75)), str(ms.get("action_reduction", "mean"))
 
 
 def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
     ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
     ``progress``, print the attention table and the corridor ratios as they are computed.
-    ``exact_states > 0`` (Nav2D) adds :func:`exact_attention_report` over that many states and
-    Fig. 4's ratio for the exact metric in up to 4 clear corridors."""
-    from sklearn.manifold import TSNE
-
+    ``exact_states > 0`` (Nav2D; ignored for the point mass) adds, under ``"yardstick"``,
+    :func:`yardstick_report` over that many states with ``exact_cells_per_distance`` cells per
+    distance, with the run's ``multi_step.gamma`` and ``action_reduction`` (``config.yaml``)."""
     from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
 
     run_dir = Path(run_dir)
@@ -184,9 +206,7 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
         opts.update({k: v for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items() if k in DEFAULTS})
     encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
     exact_states = int(opts["exact_states"])
-    if encoders["multi_step"].env["name"] == "point_mass":
-        if exact_states > 0:
-            raise ValueError("exact_states (--exact-states) needs a Nav2D run.")
+    if encoders["multi_step"].env["name"] == "point_mass":  # the yardstick needs a tabular MDP: none here
         return analyse_point_mass_run(run_dir, encoders, opts, progress=progress)
     env_kwargs = dict(encoders["multi_step"].env["kwargs"])
     env_kwargs["layout"] = "random"
@@ -197,7 +217,10 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     env = Nav2DEnv(**env_kwargs, batch_size=(int(opts["num_states"]),), seed=int(opts["seed"]))
     td = env.reset()
     obstacles, agent, goal = td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"]
-    maps = {k: obstacle_attention(enc, obstacles, agent, goal) for k, enc in encoders.items()}
+    # float32 throughout: bf16 rounding of the latents is of the order of one obstacle's effect
+    # (on a 10 x 10 run: a median 14% (psi) and 4% (phi) per cell, +5-7% on psi's far rings),
+    # and bf16 is no faster than float32 on a CPU without native bf16.
+    maps = {k: obstacle_attention(enc, obstacles, agent, goal, autocast=False) for k, enc in encoders.items()}
     profiles = {k: attention_by_distance(m, agent, max_distance) for k, m in maps.items()}
     _plot_attention(obstacles, agent, maps, run_dir / "attention.png")
     _plot_profile(profiles, run_dir / "attention_by_distance.png", max_distance)
@@ -214,16 +237,18 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
 
     # Fig. 4: the corridor layout, for grids large enough to hold it.
     if size >= 8:
+        from sklearn.manifold import TSNE  # slow to import: only when needed
+
         obstacles_c, agent_c, block = corridor_states(
             int(opts["tsne_states"]), grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]),
             seed=int(opts["seed"]),
         )
         embeddings, distances = {}, {}
         for kind, enc in encoders.items():
-            z = encode(enc, render_observation(obstacles_c, agent_c, None)).cpu().numpy()
+            z = encode(enc, render_observation(obstacles_c, agent_c, None), autocast=False).cpu().numpy()
             perplexity = max(5.0, min(30.0, (len(z) - 1) / 3))
             embeddings[kind] = TSNE(2, perplexity=perplexity, init="pca", random_state=int(opts["seed"])).fit_transform(z)
-            distances[kind] = corridor_distances(enc, obstacles_c, agent_c, block)
+            distances[kind] = corridor_distances(enc, obstacles_c, agent_c, block, autocast=False)
         _plot_tsne(embeddings, block, run_dir / "corridor_tsne.png")
         result["corridor"] = distances
         if progress:
@@ -234,23 +259,14 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
                     f"{dist['blocking']:.4g} = {dist['ratio']:.3f}"
                 )
 
-    # What phi is trained towards, exactly (slow: opt-in).
+    # The yardstick: phi against the exact fixed point of eq. 2 it is trained towards.
     if exact_states > 0:
-        result["exact_attention"] = exact_attention_report(
-            encoders, env_kwargs, num_states=exact_states, seed=int(opts["seed"]), progress=progress
+        gamma, reduction = _run_metric(run_dir)
+        result["yardstick"] = yardstick_report(
+            encoders, env_kwargs, num_states=exact_states, max_distance=max_distance,
+            cells_per_distance=int(opts["exact_cells_per_distance"]), gamma=gamma, action_reduction=reduction,
+            seed=int(opts["seed"]), corridor_phi=result.get("corridor", {}).get("multi_step"), progress=progress,
         )
-        if size >= 8:
-            obstacles_c, agent_c, block = corridor_states(
-                64, grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]), seed=int(opts["seed"])
-            )
-            exact = exact_corridor_ratio(encoders["single_step"], obstacles_c, agent_c, block,
-                                         max_states=min(4, exact_states))
-            result["exact_attention"]["corridor"] = exact
-            if progress:
-                print(f"exact metric on psi: latent change from one unreachable obstacle outside the corridor / "
-                      f"from one obstacle blocking it = {exact['outside']:.4g} / {exact['blocking']:.4g} = "
-                      f"{exact['ratio']:.3f} ({exact['num_states']} clear corridors, "
-                      f"{exact['cells_per_state']} cells of each kind)")
     atomic_write_json(run_dir / "analysis.json", result)
     return result
 
@@ -293,14 +309,21 @@ def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progres
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Obstacle attention and corridor t-SNE of a pretraining run.")
+    parser = argparse.ArgumentParser(
+        description="Obstacle attention, corridor t-SNE and the yardstick of phi's fidelity of a pretraining run."
+    )
     parser.add_argument("run_dir", help="out_dir of recipes/pretrain.py")
     parser.add_argument("--num-states", type=int, default=DEFAULTS["num_states"])
     parser.add_argument("--tsne-states", type=int, default=DEFAULTS["tsne_states"])
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--exact-states", type=int, default=0,
-                        help="Nav2D: also compare phi's attention with the exact metric in this many states (~30 s each)")
+    parser.add_argument("--exact-states", type=int, default=DEFAULTS["exact_states"],
+                        help="Nav2D: the yardstick of phi's fidelity to the exact metric in this many states "
+                             "(with 4 cells per distance ~4 s each on 10 x 10, ~30-80 s on 20 x 20, 2-core CPU; "
+                             "0: skip)")
+    parser.add_argument("--cells-per-distance", type=int, default=DEFAULTS["exact_cells_per_distance"],
+                        help="yardstick: cells per L1 distance and state")
     args = parser.parse_args(argv)
     analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states,
-                               "exact_states": args.exact_states}, device=args.device)
+                               "exact_states": args.exact_states,
+                               "exact_cells_per_distance": args.cells_per_distance}, device=args.device)
     print(f"wrote the figures and analysis.json to {args.run_dir}")

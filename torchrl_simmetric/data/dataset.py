@@ -343,6 +343,10 @@ def load_dataset(
     batch_size: int | None = None,
     device: str | torch.device | None = None,
     sampler=None,
+    successors: bool = False,
+    walk_steps: int = 0,
+    walk_groups: int = 1,
+    partners=(),
 ) -> TensorDictReplayBuffer:
     """Open a dataset folder as a TorchRL replay buffer, without reading it into RAM.
 
@@ -360,6 +364,13 @@ def load_dataset(
         batch_size: default ``rb.sample()`` size.
         device: where sampled batches are decoded (default CPU).
         sampler: a TorchRL sampler (default :class:`~torchrl.data.replay_buffers.RandomSampler`).
+        successors: also render ``("successors", "observation")`` ``[B, A, ...]``, the next
+            observation of every action (``RecursiveMetricLoss(targets="successors")``).
+        walk_steps: also render ``("walk", "observation")`` ``[B, n, ...]``, a coupled random
+            walk of ``n`` steps (``targets="coupled_walk"``), by ``walk_groups`` action
+            sequences per batch.
+        partners: kinds of partner states to draw per sample (Nav2D: ``"obstacle"``,
+            ``"move"``), under ``("partners", kind)`` (``RecursiveMetricLoss(partners=...)``).
 
     Examples:
         >>> rb = load_dataset("outputs/datasets/nav2d", batch_size=128)  # doctest: +SKIP
@@ -378,7 +389,8 @@ def load_dataset(
         storage=TensorStorage(transitions),
         sampler=sampler if sampler is not None else RandomSampler(),
         batch_size=batch_size,
-        transform=codec.decoder(episodes, device=device),
+        transform=codec.decoder(episodes, device=device, successors=successors, walk_steps=walk_steps,
+                                walk_groups=walk_groups, partners=tuple(partners)),
     )
     rb.meta = meta
     return rb

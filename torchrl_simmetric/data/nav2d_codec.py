@@ -11,10 +11,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.transforms import Transform
 
-from torchrl_simmetric.envs.grid import render_observation
+from torchrl_simmetric.envs.grid import NUM_ACTIONS, move, neighbour_cells, render_observation
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
 
-__all__ = ["Nav2DCodec", "Nav2DDecoder"]
+__all__ = ["Nav2DCodec", "Nav2DDecoder", "PARTNER_KINDS"]
+
+#: Partner states the decoder can draw for each sample (``partners=``): the same state with
+#: one more obstacle on a random free cell, or with the agent moved one cell by a random action.
+PARTNER_KINDS = ("obstacle", "move")
 
 
 def _cell_dtype(grid_size: int) -> torch.dtype:
@@ -60,8 +64,10 @@ class Nav2DCodec:
             batch_size=frames.batch_size,
         )
 
-    def decoder(self, episodes: TensorDictBase, device: torch.device | str | None = None) -> "Nav2DDecoder":
-        return Nav2DDecoder(episodes.get("obstacles"), device=device)
+    def decoder(self, episodes: TensorDictBase, device: torch.device | str | None = None, **targets) -> "Nav2DDecoder":
+        """The decoding transform; ``targets``: ``successors``, ``walk_steps``, ``walk_groups``,
+        ``partners`` (see :class:`Nav2DDecoder`)."""
+        return Nav2DDecoder(episodes.get("obstacles"), device=device, **targets)
 
 
 class Nav2DDecoder(Transform):
@@ -78,9 +84,26 @@ class Nav2DDecoder(Transform):
             indexed by the records' ``"episode"``, so only the sampled episodes are read), or
             None when every record carries its own ``"obstacles"``.
 
+    What the multi-step targets of :class:`~torchrl_simmetric.objectives.RecursiveMetricLoss`
+    need is rendered from the same records (the dynamics are known: :func:`move`):
+
+    * ``successors``: ``("successors", "observation")`` ``[B, 4, 3, H, W]``, the next
+      observation of every action (``targets="successors"``);
+    * ``walk_steps=n``: ``("walk", "observation")`` ``[B, n, 3, H, W]``, every state moved by
+      a random action sequence shared by the whole batch, or by one of ``walk_groups``
+      sequences (sample ``i`` walks sequence ``i mod walk_groups``; ``("walk", "action")``
+      ``[B, n]``, ``targets="coupled_walk"``);
+    * ``partners``: for each of :data:`PARTNER_KINDS`, a partner state per sample under
+      ``("partners", kind)`` with its ``"observation"``, ``("next", "observation")`` (the
+      sample's own action) and the successors / walk as above.
+
     Keyword Args:
         show_goal: render the goal channel from ``"desired_goal"`` instead of masking it.
         device: where sampled batches go (default: CPU).
+        successors: render the successors of every action.
+        walk_steps: length of the coupled random walk to render (0: none).
+        walk_groups: how many random action sequences a batch's walks use.
+        partners: kinds of partner states to draw.
     """
 
     def __init__(
@@ -89,11 +112,68 @@ class Nav2DDecoder(Transform):
         *,
         show_goal: bool = False,
         device: torch.device | str | None = None,
+        successors: bool = False,
+        walk_steps: int = 0,
+        walk_groups: int = 1,
+        partners=(),
     ):
         super().__init__()
         self.obstacles = obstacles
         self.show_goal = show_goal
         self.out_device = torch.device(device) if device is not None else torch.device("cpu")
+        unknown = sorted(set(partners) - set(PARTNER_KINDS))
+        if unknown:
+            raise ValueError(f"unknown partner kinds {unknown}: Nav2D datasets draw {list(PARTNER_KINDS)}.")
+        if int(walk_steps) < 0:
+            raise ValueError(f"walk_steps must be >= 0, got {walk_steps}.")
+        self.successors = bool(successors)
+        if int(walk_groups) < 1:
+            raise ValueError(f"walk_groups must be >= 1, got {walk_groups}.")
+        self.walk_steps = int(walk_steps)
+        self.walk_groups = int(walk_groups)
+        self.partners = tuple(partners)
+
+    def _views(self, obstacles, agent, action, goal, walk_actions) -> dict:
+        """Observation, next under ``action``, and (as enabled) successors and the walk."""
+        out = {"observation": render_observation(obstacles, agent, goal)}
+        out[("next", "observation")] = render_observation(obstacles, move(obstacles, agent, action), goal)
+        n = len(agent)
+        if self.successors:
+            cells = neighbour_cells(obstacles, agent)  # [N, 4, 2]
+            frames = render_observation(obstacles.repeat_interleave(NUM_ACTIONS, 0), cells.reshape(-1, 2),
+                                        None if goal is None else goal.repeat_interleave(NUM_ACTIONS, 0))
+            out[("successors", "observation")] = frames.reshape(n, NUM_ACTIONS, *frames.shape[1:])
+        if walk_actions is not None:  # [G, n]: sample i walks sequence i mod G
+            per_sample = walk_actions[torch.arange(n, device=agent.device) % len(walk_actions)]  # [N, n]
+            cell, frames = agent, []
+            for t in range(per_sample.shape[1]):
+                cell = move(obstacles, cell, per_sample[:, t])
+                frames.append(render_observation(obstacles, cell, goal))
+            out[("walk", "observation")] = torch.stack(frames, 1)
+            out[("walk", "action")] = per_sample
+        return out
+
+    def _partner(self, kind: str, obstacles, agent, goal):
+        """The partner states of ``kind``: (obstacles, agent)."""
+        n, height, width = obstacles.shape
+        if kind == "move":  # a random action that moves the agent (it stays where none does)
+            cells = neighbour_cells(obstacles, agent)
+            moves = (cells != agent.unsqueeze(1)).any(-1).float()
+            moves[moves.sum(-1) == 0] = 1.0
+            pick = torch.multinomial(moves, 1).squeeze(-1)
+            return obstacles, cells[torch.arange(n, device=agent.device), pick]
+        # kind == "obstacle": one more obstacle on a uniformly random free cell (not the agent's or goal's)
+        free = ~obstacles.reshape(n, -1)
+        rows = torch.arange(n, device=agent.device)
+        free[rows, agent[:, 0] * width + agent[:, 1]] = False
+        if goal is not None:
+            free[rows, goal[:, 0] * width + goal[:, 1]] = False
+        weights = free.float()
+        weights[weights.sum(-1) == 0] = 1.0  # a full map: nothing to add (never in practice)
+        cell = torch.multinomial(weights, 1).squeeze(-1)
+        added = obstacles.reshape(n, -1).clone()
+        added[rows, cell] |= free[rows, cell]
+        return added.reshape(n, height, width), agent
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         dev = self.out_device
@@ -110,6 +190,17 @@ class Nav2DDecoder(Transform):
         obs = render_observation(obstacles, agent, shown)
         nxt_obs = render_observation(obstacles, nxt_agent, shown)
         nxt = tensordict.get("next")
+        extra = {}
+        if self.successors or self.walk_steps or self.partners:
+            action = tensordict.get("action").reshape(-1).to(dev, torch.int64)
+            walk = torch.randint(NUM_ACTIONS, (self.walk_groups, self.walk_steps)).to(dev) if self.walk_steps else None
+            mine = self._views(obstacles, agent, action, shown, walk)
+            extra = {k: v for k, v in mine.items() if isinstance(k, tuple) and k[0] in ("successors", "walk")}
+            for kind in self.partners:
+                p_obstacles, p_agent = self._partner(kind, obstacles, agent, shown)
+                for key, value in self._views(p_obstacles, p_agent, action, shown, walk).items():
+                    extra[("partners", kind, *((key,) if isinstance(key, str) else key))] = value
+            extra = {k: v.reshape(*shape, *v.shape[1:]) for k, v in extra.items()}
         out = TensorDict(
             {
                 "episode": episode.to(dev),
@@ -128,6 +219,8 @@ class Nav2DDecoder(Transform):
             batch_size=shape,
             device=dev,
         )
+        for key, value in extra.items():
+            out.set(key, value)
         for key in ("index",):  # sampler bookkeeping that TorchRL may have added
             if key in tensordict.keys():
                 out.set(key, tensordict.get(key))

@@ -71,8 +71,15 @@ class PointMassCodec:
             batch_size=frames.batch_size,
         )
 
-    def decoder(self, episodes: TensorDictBase | None, device: torch.device | str | None = None) -> "PointMassDecoder":
+    def decoder(self, episodes: TensorDictBase | None, device: torch.device | str | None = None, *,
+                successors: bool = False, walk_steps: int = 0, walk_groups: int = 1,
+                partners=()) -> "PointMassDecoder":
         """The decoding transform; ``episodes=None`` when each record carries its ``"obstacles"``."""
+        if successors or walk_steps or partners:
+            raise ValueError(
+                "point-mass datasets do not render successors, walks or partner states yet: use "
+                "multi_step.targets=latent_model (the paper's) with env=point_mass."
+            )
         obstacles = None if episodes is None else episodes.get("obstacles")
         return PointMassDecoder(obstacles, device=device, **self.render_kwargs)
 

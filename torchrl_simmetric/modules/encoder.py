@@ -6,7 +6,11 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["CoordConvEncoder", "coordinate_channels"]
+__all__ = ["CoordConvEncoder", "COORDINATES", "coordinate_channels"]
+
+#: What the two coordinate channels hold (``coordinates=``): the pixel's position in the image
+#: (CoordConv, the paper), or its offset from the agent's pixel.
+COORDINATES = ("absolute", "agent_relative")
 
 
 def coordinate_channels(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
@@ -38,6 +42,13 @@ class CoordConvEncoder(nn.Module):
             always follows the last one.
         channels_last: run the convolutions in channels-last memory format (about 2x faster
             on this project's CPUs under bf16 autocast, and what cuDNN prefers too).
+        coordinates: ``"absolute"`` (CoordConv, the paper) or ``"agent_relative"``: the two
+            channels hold each pixel's offset from the agent (row and column, in units of the
+            image size, so in [-1, 1]), the agent being the brightest pixel of channel
+            ``agent_channel``. The first 1x1 layers can then weigh an obstacle by its distance
+            from the agent, which the absolute coordinates do not tell them (deviation from
+            the paper, for Nav2D; same cost).
+        agent_channel: the input channel that marks the agent (Nav2D: 1).
 
     Examples:
         >>> enc = CoordConvEncoder((3, 20, 20))
@@ -54,8 +65,12 @@ class CoordConvEncoder(nn.Module):
         kernel_sizes: Sequence[int] = (1, 1, 1, 3, 3, 3),
         pool_after: Sequence[int] = (1, 1, 1, 2, 2, 1),
         channels_last: bool = True,
+        coordinates: str = "absolute",
+        agent_channel: int = 1,
     ):
         super().__init__()
+        if coordinates not in COORDINATES:
+            raise ValueError(f"coordinates must be one of {list(COORDINATES)}, got {coordinates!r}.")
         if len(observation_shape) != 3:
             raise ValueError(f"observation_shape must be (C, H, W), got {tuple(observation_shape)}.")
         if not (len(kernel_sizes) == len(pool_after) == len(hidden_channels) + 1):
@@ -72,6 +87,12 @@ class CoordConvEncoder(nn.Module):
             "pool_after": [int(p) for p in pool_after],
             "channels_last": bool(channels_last),
         }
+        if coordinates != "absolute":  # (absolute: encoders saved before the option rebuild unchanged)
+            self._config.update(coordinates=coordinates, agent_channel=int(agent_channel))
+        if not 0 <= int(agent_channel) < channels:
+            raise ValueError(f"agent_channel must index one of the {channels} input channels, got {agent_channel}.")
+        self.coordinates = coordinates
+        self.agent_channel = int(agent_channel)
         self.observation_shape = (channels, height, width)
         self.latent_dim = int(latent_dim)
         self.register_buffer("coords", coordinate_channels(height, width), persistent=False)
@@ -109,6 +130,13 @@ class CoordConvEncoder(nn.Module):
             )
         x = observation.reshape(-1, *self.observation_shape)
         coords = self.coords.to(x.dtype).expand(x.shape[0], -1, -1, -1)
+        if self.coordinates == "agent_relative":
+            _, height, width = self.observation_shape
+            where = x[:, self.agent_channel].flatten(1).argmax(-1)
+            agent = torch.stack((where // width, where % width), -1).to(coords.dtype)  # [N, 2] (row, col)
+            half = torch.tensor([max(height - 1, 1), max(width - 1, 1)], dtype=coords.dtype, device=x.device) / 2
+            # coords hold r / half - 1 (linspace over [-1, 1]): the offset from the agent, halved
+            coords = (coords - (agent / half - 1.0).view(-1, 2, 1, 1)) / 2
         x = torch.cat((x, coords), 1)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)

@@ -1,22 +1,26 @@
 """The multi-step objective: recursive state similarity metrics, paper eqs. 2-4."""
 from __future__ import annotations
 
-from typing import Callable
+from dataclasses import dataclass
+from typing import Callable, Mapping
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.utils import NestedKey
 from torch import nn
 
 from torchrl_simmetric.objectives.common import TransitionLoss
 
-__all__ = ["RecursiveMetricLoss", "reduce_actions"]
+__all__ = ["RecursiveMetricLoss", "reduce_actions", "TARGETS"]
 
 ActionReduction = Callable[[torch.Tensor], torch.Tensor]
 
+#: How the future term W of eq. 2 is estimated (``targets=``).
+TARGETS = ("latent_model", "successors", "same_action", "coupled_walk")
 _REDUCTIONS = ("mean", "max")
 _PAIRS = ("all", "permutation")
-_DISTANCE_LOSSES = ("mse", "smooth_l1")
+_DISTANCE_LOSSES = ("mse", "smooth_l1", "relative", "log")
 _TRANSITIONS = ("deterministic", "gaussian")
 _BASE_SCALES = ("none", "batch_mean")
 
@@ -35,56 +39,124 @@ def _check_choice(name: str, value, choices) -> None:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}.")
 
 
+def _key_str(key: NestedKey) -> str:
+    return repr(key if isinstance(key, str) else tuple(key))
+
+
+@dataclass
+class _Future:
+    """What the target needs of one set of states (no gradient): the base latents psi(x) at
+    the start (and along a coupled walk), and the next latents per action."""
+
+    base: torch.Tensor | None  # [N, Dpsi]
+    next: torch.Tensor | None = None  # [A', N, D]: per action (A' = 1 for same_action)
+    next_std: torch.Tensor | None = None  # [A, N, D]: gaussian transition
+    walk_base: torch.Tensor | None = None  # [n - 1, N, Dpsi]: psi at walk steps 1 .. n-1
+    walk_end: torch.Tensor | None = None  # [N, D]: phi_bar at walk step n
+    action: torch.Tensor | None = None  # [N]: same_action
+
+
 class RecursiveMetricLoss(TransitionLoss):
     """Learn an encoder phi whose latent l1 distances follow a recursive state similarity
     metric (paper Sec. 4.1-4.2, Algorithm 1).
 
     For every pair (x, y) of a batch the target is (eq. 4)
 
-        d_hat(x, y) = Phi_a [ (1 - gamma) C(x, y, a) + gamma W(P(phi_bar(x), a), P(phi_bar(y), a)) ]
+        d_hat(x, y) = Phi_a [ (1 - gamma) C(x, y, a) + gamma W_a(x, y) ]
 
-    computed without gradient: ``C`` the base distance (by default the l1 distance of a frozen
-    base encoder psi), ``P`` the latent forward model applied to the *target* encoder's
-    latents for every action, ``W`` the l1 distance of the predicted latents (deterministic
-    dynamics) or the closed-form W2 distance between diagonal Gaussians, ``Phi`` the action
-    reduction. Then
+    computed without gradient, ``C`` the base distance (by default the l1 distance of a frozen
+    base encoder psi, eq. 5) and ``Phi`` the action reduction. ``targets`` chooses how the
+    future term ``W_a`` is estimated, phi_bar being the target encoder:
 
-    * ``loss_metric`` = mean over pairs of ``(||phi(x) - phi(y)||_1 - d_hat(x, y))^2``
-      (eq. 3), with gradients into the online encoder only;
-    * ``loss_forward`` = MSE of ``P(phi_bar(x), a)`` against ``phi_bar(x')`` (Gaussian negative
-      log-likelihood for ``transition="gaussian"``), with gradients into the forward model only.
+    * ``"latent_model"`` (the paper, eq. 4): ``W_a = ||P(phi_bar(x), a) - P(phi_bar(y), a)||_1``
+      with a latent forward model ``P`` trained beside phi (``loss_forward``); or the
+      closed-form W2 between diagonal Gaussians for ``transition="gaussian"``.
+    * ``"successors"``: the batch carries the true next observation of every action,
+      ``("successors", "observation")`` ``[B, A, ...]``, and ``W_a = ||phi_bar(x'_a) -
+      phi_bar(y'_a)||_1``: eq. 2 for deterministic dynamics, with no model to learn.
+    * ``"same_action"``: only pairs whose stored actions are equal are trained, with ``W =
+      ||phi_bar(x') - phi_bar(y')||_1`` from the data's own next observations. No reduction
+      is applied: the pair's action is the data's, so the fixed point is the metric whose Phi
+      weighs action ``a`` by ``pi(a|x) pi(a|y)``, the behaviour policy's chance that both
+      states took it. Under epsilon-greedy expert data this is not the paper's uniform mean:
+      it over-weighs the actions experts agree on (unbiased only for uniform data, epsilon 1).
+    * ``"coupled_walk"``: the batch carries ``("walk", "observation")`` ``[B, n, ...]``, each
+      state moved for ``n`` steps by one random action sequence shared by the whole batch, and
+      ``d_hat = (1 - gamma) sum_{t<n} gamma^t C(x_t, y_t) + gamma^n ||phi_bar(x_n) -
+      phi_bar(y_n)||_1``. Unrolling eq. 2 (mean reduction, deterministic dynamics) gives
+      ``d(x, y) = (1 - gamma) sum_t gamma^t E[C(x_t, y_t)]`` over coupled uniformly random
+      action sequences, so this is an unbiased sample of the fixed point's target whose
+      bootstrapped share is only ``gamma^n``; the squared error's minimiser is its mean.
+      Only for ``action_reduction="mean"`` and an encoder ``C``. When the batch also holds
+      the walks' actions, ``("walk", "action")`` ``[B, n]``, several sequences may share a
+      batch (less noise per step): only pairs walked by the same sequence are trained.
 
-    The target encoder phi_bar is a TorchRL target parameter set, so
-    ``SoftUpdate(loss, tau=0.005)`` is the exponential moving average of Algorithm 1.
-    Optimise ``loss.encoder_network_params`` with ``loss_metric`` and
-    ``loss.forward_model.parameters()`` with ``loss_forward`` (summing both and using one
+    Extra pairs (``partners``): for each name, the batch carries one partner state per sample
+    under ``("partners", name)`` (a sub-tensordict laid out like the batch: ``"observation"``
+    and, as the target needs, ``("successors", "observation")``, ``("next", "observation")``
+    for ``same_action``, ``("walk", "observation")``), e.g. the same state with one more
+    obstacle, or with the agent one cell away. Each pair ``(x_i, partner_i)`` is trained
+    towards its own exact target in a term ``loss_<name>_pairs = weight * mean error``. Every
+    pair keeps the target eq. 2 gives it, so the fixed point is unchanged; what changes is how
+    much the fit weighs these small distances against the ~B^2 random pairs.
+
+    The error (``distance_loss``): ``"mse"`` (paper eq. 3), ``"smooth_l1"`` (the released
+    code), ``"relative"`` (``((l - t) / (t + e))^2``) or ``"log"`` (``(log(l + e) - log(t +
+    e))^2``), ``e = relative_floor * mean target``. All are zero exactly when ``l = t``, so with
+    deterministic targets (``latent_model``, ``successors``, ``same_action``) the fixed point
+    stays the metric; with the sampled ``coupled_walk`` targets the relative and log errors
+    are minimised below the mean target (a bias towards the smaller samples).
+
+    Optimise ``loss.encoder_network_params`` with ``loss_metric`` (+ pair terms) and
+    ``loss.forward_model.parameters()`` with ``loss_forward`` (summing the terms and using one
     optimiser over ``loss.parameters()`` is equivalent, as their gradients do not overlap).
+    The target encoder phi_bar is a TorchRL target parameter set: ``SoftUpdate(loss, tau)`` is
+    the exponential moving average of Algorithm 1.
 
     Args:
         encoder: ``observation [B, ...] -> z [B, D]`` (phi).
         forward_model: ``(z [B, D], action int64 [B]) -> z' [B, D]``, or ``(mean, std)`` for
-            ``transition="gaussian"``.
+            ``transition="gaussian"``; needed by ``targets="latent_model"`` only (pass
+            ``None`` otherwise).
 
     Keyword Args:
         base_encoder: frozen encoder psi; ``C(x, y) = ||psi(x) - psi(y)||_1`` (the paper).
         base_distance: instead of ``base_encoder``, any ``C``: a callable taking the batch
-            tensordict and returning ``[B, B]`` or, action-dependent, ``[B, B, num_actions]``.
-        num_actions: size of the discrete action space (the forward model is evaluated for each).
+            tensordict and returning ``[B, B]`` or, action-dependent, ``[B, B, num_actions]``
+            (all-pairs targets without partners, not ``coupled_walk``).
+        num_actions: size of the discrete action space.
         gamma: discount of eq. 2 (paper: 0.75).
+        targets: one of :data:`TARGETS` (above; the paper: ``"latent_model"``).
         action_reduction: ``"mean"`` (paper), ``"max"`` (bisimulation-style), or a callable
             mapping per-action distances ``[..., num_actions]`` to ``[...]``, e.g. a
             policy-weighted mean ``lambda d: (d * weights).sum(-1)``.
         pairs: ``"all"`` (paper: every ordered pair of the batch, ``i == j`` included) or
             ``"permutation"`` (DBC-style: B pairs ``(i, perm(i))``).
-        distance_loss: ``"mse"`` (paper eq. 3) or ``"smooth_l1"`` (the authors' released code).
-        transition: ``"deterministic"`` (paper) or ``"gaussian"``.
-        base_scale: ``"none"`` (paper) or ``"batch_mean"``: divide ``C`` by its batch mean,
-            a scale-free target that keeps the metric's magnitude near 1 whatever psi's scale.
+        distance_loss: ``"mse"``, ``"smooth_l1"``, ``"relative"`` or ``"log"`` (above).
+        relative_floor: ``e`` of the relative and log errors, in units of the mean target.
+        transition: ``"deterministic"`` (paper) or ``"gaussian"`` (``latent_model`` only).
+        base_scale: ``"none"`` (paper) or ``"batch_mean"``: divide ``C`` by its mean over the
+            batch's pairs, a scale-free target that keeps the metric's magnitude near 1
+            whatever psi's scale (partner pairs use the same divisor).
+        partners: ``{name: weight}`` of the extra pair terms (above).
 
     Returns (``forward``):
-        ``"loss_metric"``, ``"loss_forward"``, and detached diagnostics ``"target_distance"``
-        (mean d_hat) and ``"latent_distance"`` (mean ``||phi(x) - phi(y)||_1``).
+        ``"loss_metric"``, ``"loss_forward"`` (``latent_model``), ``"loss_<name>_pairs"`` per
+        partner, and detached diagnostics ``"target_distance"`` (mean d_hat),
+        ``"latent_distance"`` (mean ``||phi(x) - phi(y)||_1``), ``"<name>_target_distance"``,
+        ``"<name>_latent_distance"``.
     """
+
+    @dataclass
+    class _AcceptedKeys(TransitionLoss._AcceptedKeys):
+        """Tensordict keys the loss reads; change them with :meth:`set_keys`."""
+
+        successors: NestedKey = ("successors", "observation")
+        walk: NestedKey = ("walk", "observation")
+        walk_action: NestedKey = ("walk", "action")
+        partners: NestedKey = "partners"
+
+    default_keys = _AcceptedKeys
 
     encoder_network: nn.Module
     encoder_network_params: TensorDictParams
@@ -93,17 +165,20 @@ class RecursiveMetricLoss(TransitionLoss):
     def __init__(
         self,
         encoder: nn.Module,
-        forward_model: nn.Module,
+        forward_model: nn.Module | None = None,
         *,
         base_encoder: nn.Module | None = None,
         base_distance: Callable[[TensorDictBase], torch.Tensor] | None = None,
         num_actions: int,
         gamma: float = 0.75,
+        targets: str = "latent_model",
         action_reduction: str | ActionReduction = "mean",
         pairs: str = "all",
         distance_loss: str = "mse",
+        relative_floor: float = 1e-3,
         transition: str = "deterministic",
         base_scale: str = "none",
+        partners: Mapping[str, float] | None = None,
     ):
         super().__init__()
         if (base_encoder is None) == (base_distance is None):
@@ -122,12 +197,40 @@ class RecursiveMetricLoss(TransitionLoss):
             )
         if not isinstance(num_actions, int) or num_actions < 1:
             raise ValueError(f"num_actions must be a positive int, got {num_actions!r}.")
+        _check_choice("targets", targets, TARGETS)
         if not callable(action_reduction):
             _check_choice("action_reduction", action_reduction, _REDUCTIONS + ("a callable",))
         _check_choice("pairs", pairs, _PAIRS)
         _check_choice("distance_loss", distance_loss, _DISTANCE_LOSSES)
         _check_choice("transition", transition, _TRANSITIONS)
         _check_choice("base_scale", base_scale, _BASE_SCALES)
+        if not float(relative_floor) > 0:
+            raise ValueError(f"relative_floor must be > 0, got {relative_floor!r}.")
+        partners = dict(partners or {})
+        for name, weight in partners.items():
+            if not isinstance(name, str) or not name.isidentifier() or not float(weight) >= 0:
+                raise ValueError(
+                    f"partners must map names (identifiers) to weights >= 0, got {name!r}: {weight!r}."
+                )
+        if targets == "latent_model" and forward_model is None:
+            raise ValueError("targets='latent_model' needs a forward_model (the latent P of eq. 4).")
+        if targets != "latent_model" and forward_model is not None:
+            raise ValueError(
+                f"targets={targets!r} uses no forward model: pass forward_model=None (only "
+                "targets='latent_model' learns one)."
+            )
+        if transition == "gaussian" and targets != "latent_model":
+            raise ValueError("transition='gaussian' is a property of the latent model: use targets='latent_model'.")
+        if targets == "coupled_walk" and action_reduction != "mean":
+            raise ValueError(
+                "targets='coupled_walk' samples the uniform policy's walks, which is eq. 2 with "
+                "action_reduction='mean' only; use targets='successors' for other reductions."
+            )
+        if base_distance is not None and (targets == "coupled_walk" or partners):
+            raise ValueError(
+                "a base_distance callable gives C for the batch's own pairs only; coupled_walk "
+                "targets and partners need C of other states: pass base_encoder instead."
+            )
         self.convert_to_functional(encoder, "encoder_network", create_target_params=True)
         self.forward_model = forward_model
         if base_encoder is not None:
@@ -136,28 +239,67 @@ class RecursiveMetricLoss(TransitionLoss):
         self.base_distance = base_distance
         self.num_actions = num_actions
         self.gamma = float(gamma)
+        self.targets = targets
         self.action_reduction = action_reduction
         self.pairs = pairs
         self.distance_loss = distance_loss
+        self.relative_floor = float(relative_floor)
         self.transition = transition
         self.base_scale = base_scale
+        self.partners = {name: float(weight) for name, weight in partners.items()}
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        out = [keys.observation, keys.action, keys.next_observation]
+        if self.targets == "successors":
+            out.append(keys.successors)
+        elif self.targets == "coupled_walk":
+            out.append(keys.walk)
+        for name in self.partners:
+            root = keys.partners if isinstance(keys.partners, tuple) else (keys.partners,)
+            out.append((*root, name))
+        return out
+
+    # ------------------------------------------------------------------ reading the batch
+    def _read(self, tensordict: TensorDictBase, key: NestedKey, why: str) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            field = next(f for f in ("observation", "action", "next_observation", "successors", "walk")
+                         if getattr(self.tensor_keys, f) == key)
+            raise KeyError(
+                f"the batch has no {_key_str(key)} ({why}): add it, or point the loss at your key with "
+                f"loss.set_keys({field}=...)."
+            )
+        return value
+
+    def _partner(self, tensordict: TensorDictBase, name: str) -> TensorDictBase:
+        root = self.tensor_keys.partners
+        root = root if isinstance(root, tuple) else (root,)
+        sub = tensordict.get((*root, name), None)
+        if sub is None:
+            raise KeyError(
+                f"the batch has no {_key_str((*root, name))} (the partner states of partners={{{name!r}: ...}}): "
+                "sample them with the dataset (e.g. load_dataset(..., partners=...)), or move them there with "
+                "loss.set_keys(partners=...)."
+            )
+        return sub
 
     # ------------------------------------------------------------------ distances
     def _pairwise(self, a: torch.Tensor, b: torch.Tensor, perm: torch.Tensor | None, p: float = 1.0) -> torch.Tensor:
-        """Distances between rows: ``[..., B, B]`` for all pairs (``cdist``: no ``B x B x D``
-        tensor), ``[..., B]`` for the permutation pairs ``(i, perm[i])``."""
+        """Distances between rows: ``[..., N, M]`` for all pairs (``cdist``: no ``N x M x D``
+        tensor), ``[..., N]`` for the pairs ``(i, perm[i])``."""
         if perm is None:
             return torch.cdist(a.float(), b.float(), p=p)
         diff = (a.float() - b[..., perm, :].float()).abs()
         return diff.sum(-1) if p == 1.0 else diff.pow(p).sum(-1).pow(1.0 / p)
 
-    def _base(self, tensordict: TensorDictBase, obs: torch.Tensor, perm: torch.Tensor | None) -> torch.Tensor:
-        """C for the batch's pairs: ``[B, B(, A)]`` or, with a permutation, ``[B(, A)]``."""
+    def _base(self, tensordict: TensorDictBase, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
+        """C for the pairs: ``[N, N(, A)]`` or, with a pairing, ``[N(, A)]``."""
         if self.base_encoder is not None:
-            psi = self.base_encoder(obs)
-            return self._pairwise(psi, psi, perm)
+            return self._pairwise(x.base, y.base, perm)
         c = self.base_distance(tensordict).float()
-        batch = obs.shape[0]
+        batch = tensordict.batch_size[0]
         if c.shape[:2] != (batch, batch) or c.dim() not in (2, 3):
             raise ValueError(
                 f"base_distance must return [B, B] or [B, B, num_actions] with B={batch}, got "
@@ -167,72 +309,210 @@ class RecursiveMetricLoss(TransitionLoss):
             c = c[torch.arange(batch, device=c.device), perm]
         return c
 
-    def _next_distance(self, z_target: torch.Tensor, perm: torch.Tensor | None) -> torch.Tensor:
-        """W between predicted next latents, for every action: ``[A, B, B]`` or ``[A, B]``."""
+    def _future_distance(self, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
+        """W between the next latents of each action: ``[A, ...]`` (``A = 1`` for same_action)."""
+        if self.transition == "deterministic":
+            # Deterministic dynamics: W1 under l1 is the l1 distance of the next latents.
+            return self._pairwise(x.next, y.next, perm)
+        # Closed-form W2 between diagonal Gaussians: sqrt(|mu1 - mu2|^2 + |s1 - s2|^2).
+        sq = self._pairwise(x.next, y.next, perm, p=2.0).pow(2) + self._pairwise(x.next_std, y.next_std, perm, p=2.0).pow(2)
+        return sq.clamp_min(0).sqrt()
+
+    def _target(self, tensordict, x: _Future, y: _Future, perm, scale=None):
+        """``d_hat`` for the pairs of ``x`` and ``y`` (all pairs, or ``(i, perm[i])``), and the
+        divisor of C (``base_scale``), computed here unless given."""
+        base = self._base(tensordict, x, y, perm)
+        if scale is None:
+            scale = base.mean().clamp_min(1e-8) if self.base_scale == "batch_mean" else base.new_ones(())
+        base = base / scale
+        gamma = self.gamma
+        if self.targets == "coupled_walk":
+            # (1 - gamma) sum_{t<n} gamma^t C(x_t, y_t) + gamma^n ||phi_bar(x_n) - phi_bar(y_n)||_1
+            target = (1.0 - gamma) * base
+            for t, (bx, by) in enumerate(zip(x.walk_base, y.walk_base), start=1):
+                target = target + (1.0 - gamma) * gamma**t * self._pairwise(bx, by, perm) / scale
+            n = len(x.walk_base) + 1
+            return target + gamma**n * self._pairwise(x.walk_end, y.walk_end, perm), scale
+        nxt = self._future_distance(x, y, perm).movedim(0, -1)  # [..., A]
+        if self.targets == "same_action":
+            if base.dim() == nxt.dim():  # an action-dependent C: the pair's own action
+                base = base.gather(-1, self._pair_action(x, perm).unsqueeze(-1)).squeeze(-1)
+            return (1.0 - gamma) * base + gamma * nxt.squeeze(-1), scale
+        if base.dim() == nxt.dim() - 1:
+            base = base.unsqueeze(-1)
+        return reduce_actions((1.0 - gamma) * base + gamma * nxt, self.action_reduction), scale
+
+    def _pair_action(self, x: _Future, perm) -> torch.Tensor:
+        a = x.action
+        return a.unsqueeze(-1).expand(len(a), len(a)) if perm is None else a
+
+    # ------------------------------------------------------------------ encodings
+    def _inputs(self, tensordict: TensorDictBase, obs: torch.Tensor, first: bool):
+        """What the target needs encoded for one set of states (flat batches): the inputs of
+        phi_bar and of psi, each a list of ``[N_i, ...]`` observation tensors, states first."""
+        keys = self.tensor_keys
+        n = obs.shape[0]
+        phi_in, psi_in = [obs], [obs]
+        if self.targets == "latent_model" and first:  # phi_bar(x') for the forward model's loss
+            phi_in.append(self._read(tensordict, keys.next_observation, "the next observations P learns"))
+        elif self.targets == "successors":
+            succ = self._read(tensordict, keys.successors, "the next observation of every action, targets='successors'")
+            if succ.shape[:2] != (n, self.num_actions) or succ.shape[2:] != obs.shape[1:]:
+                raise ValueError(
+                    f"{_key_str(keys.successors)} must be [B, num_actions, *observation] = [{n}, {self.num_actions}, "
+                    f"{', '.join(map(str, obs.shape[1:]))}], got {tuple(succ.shape)}."
+                )
+            phi_in.append(succ.transpose(0, 1).reshape(n * self.num_actions, *obs.shape[1:]))
+        elif self.targets == "same_action":
+            phi_in.append(self._read(tensordict, keys.next_observation, "the data's next observations, targets='same_action'"))
+        elif self.targets == "coupled_walk":
+            walk = self._read(tensordict, keys.walk, "states along a coupled random walk, targets='coupled_walk'")
+            if walk.dim() != obs.dim() + 1 or walk.shape[0] != n or walk.shape[1] < 1 or walk.shape[2:] != obs.shape[1:]:
+                raise ValueError(f"{_key_str(keys.walk)} must be [B, n >= 1, *observation], got {tuple(walk.shape)}.")
+            steps = walk.transpose(0, 1)  # [n, B, ...]
+            phi_in.append(steps[-1])  # phi_bar(x_n): the bootstrapped tail
+            psi_in.append(steps[:-1].reshape(-1, *obs.shape[1:]))  # C along steps 1 .. n-1
+        return phi_in, psi_in
+
+    @staticmethod
+    def _encode(encoder: Callable, tensors: list[torch.Tensor]) -> list[torch.Tensor]:
+        """One pass of ``encoder`` over all ``tensors`` (concatenated), split back."""
+        out = encoder(torch.cat(tensors, 0))
+        return list(out.split([t.shape[0] for t in tensors]))
+
+    @torch.no_grad()
+    def _futures(self, sets: list[tuple[TensorDictBase, torch.Tensor]]):
+        """:class:`_Future` of each ``(tensordict, observation)`` set, with one pass of each
+        encoder over everything; also phi_bar(x) and, for ``latent_model``, phi_bar(x') of
+        the first set (the batch)."""
+        inputs = [self._inputs(td, obs, k == 0) for k, (td, obs) in enumerate(sets)]
+        phi_in = [t for i in inputs for t in i[0]]
+        with self.target_encoder_network_params.to_module(self.encoder_network):
+            zbar = iter(self._encode(self.encoder_network, phi_in))
+        psi = None
+        if self.base_encoder is not None:
+            psi = iter(self._encode(self.base_encoder, [t for i in inputs for t in i[1]]))
+        futures, z_target, z_target_next = [], None, None
+        for k, ((td, obs), (phi_k, psi_k)) in enumerate(zip(sets, inputs)):
+            n = obs.shape[0]
+            zbar_k = [next(zbar) for _ in phi_k]
+            psi_k = [next(psi) for _ in psi_k] if psi is not None else [None]
+            f = _Future(base=psi_k[0])
+            if k == 0:
+                z_target = zbar_k[0]
+            if self.targets == "latent_model":
+                f.next, f.next_std = self._model_next(zbar_k[0])
+                if k == 0:
+                    z_target_next = zbar_k[1]
+            elif self.targets == "successors":
+                f.next = zbar_k[1].reshape(self.num_actions, n, -1)
+            elif self.targets == "same_action":
+                f.next = zbar_k[1].unsqueeze(0)
+                f.action = self._action(td, n)
+            else:
+                f.walk_end = zbar_k[1]
+                f.walk_base = psi_k[1].reshape(-1, n, psi_k[1].shape[-1])
+            futures.append(f)
+        return futures, z_target, z_target_next
+
+    def _model_next(self, z_target: torch.Tensor):
+        """P(phi_bar(x), a) for every action: ``[A, N, D]`` (and the std for gaussian)."""
         batch, dim = z_target.shape
         actions = torch.arange(self.num_actions, device=z_target.device)
         z_rep = z_target.unsqueeze(0).expand(self.num_actions, batch, dim).reshape(-1, dim)
-        a_rep = actions.repeat_interleave(batch)
-        out = self.forward_model(z_rep, a_rep)
+        out = self.forward_model(z_rep, actions.repeat_interleave(batch))
         if self.transition == "deterministic":
-            nxt = out.reshape(self.num_actions, batch, dim)
-            # Deterministic dynamics: W1 under l1 is the l1 distance of the predictions.
-            return self._pairwise(nxt, nxt, perm)
+            return out.reshape(self.num_actions, batch, dim), None
         mean, std = (t.reshape(self.num_actions, batch, dim) for t in out)
-        # Closed-form W2 between diagonal Gaussians: sqrt(|mu1 - mu2|^2 + |s1 - s2|^2).
-        sq = self._pairwise(mean, mean, perm, p=2.0).pow(2) + self._pairwise(std, std, perm, p=2.0).pow(2)
-        return sq.clamp_min(0).sqrt()
+        return mean, std
+
+    def _action(self, tensordict: TensorDictBase, size: int) -> torch.Tensor:
+        action = self._read(tensordict, self.tensor_keys.action, "the action of each transition")
+        if action.shape != (size,) or action.is_floating_point():
+            raise ValueError(
+                f"{_key_str(self.tensor_keys.action)} must hold one int64 action index per transition, "
+                f"shape [{size}], got {tuple(action.shape)} {action.dtype}."
+            )
+        return action.long()
 
     @torch.no_grad()
     def target_distance(
-        self, tensordict: TensorDictBase, z_target: torch.Tensor, perm: torch.Tensor | None = None
+        self, tensordict: TensorDictBase, z_target: torch.Tensor | None = None, perm: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """``d_hat`` of eq. 4 for the batch's pairs (no gradient)."""
-        obs = tensordict.get(self.tensor_keys.observation)
-        base = self._base(tensordict, obs, perm)
-        if self.base_scale == "batch_mean":
-            base = base / base.mean().clamp_min(1e-8)
-        nxt = self._next_distance(z_target, perm)  # [A, ...]
-        nxt = nxt.movedim(0, -1)  # [..., A]
-        if base.dim() == nxt.dim() - 1:
-            base = base.unsqueeze(-1)
-        per_action = (1.0 - self.gamma) * base + self.gamma * nxt
-        return reduce_actions(per_action, self.action_reduction)
+        """``d_hat`` of eq. 4 for the batch's pairs (no gradient): ``[B, B]``, or ``[B]`` for
+        the pairs ``(i, perm[i])``. ``z_target`` (phi_bar of the observations) is used by
+        ``targets="latent_model"`` and computed when not given."""
+        obs = self._read(tensordict, self.tensor_keys.observation, "the states")
+        if z_target is not None and self.targets == "latent_model":
+            base = self.base_encoder(obs) if self.base_encoder is not None else None
+            nxt, std = self._model_next(z_target)
+            future = _Future(base=base, next=nxt, next_std=std)
+        else:
+            (future,), _, _ = self._futures([(tensordict, obs)])
+        return self._target(tensordict, future, future, perm)[0]
 
     # ------------------------------------------------------------------ loss
+    def _error(self, latent: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        if self.distance_loss == "mse":  # eq. 3
+            err = (latent - target).pow(2)
+        elif self.distance_loss == "smooth_l1":
+            err = F.smooth_l1_loss(latent, target, reduction="none")
+        else:
+            floor = self.relative_floor * target.detach().mean().clamp_min(1e-12)
+            if self.distance_loss == "relative":
+                err = ((latent - target) / (target + floor)).pow(2)
+            else:
+                err = (torch.log(latent + floor) - torch.log(target + floor)).pow(2)
+        if mask is None:
+            return err.mean()
+        return (err * mask).sum() / mask.sum().clamp_min(1)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
-        obs = tensordict.get(keys.observation)
-        next_obs = tensordict.get(keys.next_observation)
-        action = tensordict.get(keys.action).long()
+        obs = self._read(tensordict, keys.observation, "the states")
         batch = obs.shape[0]
         perm = torch.randperm(batch, device=obs.device) if self.pairs == "permutation" else None
+        sets = [(tensordict, obs)]
+        for name in self.partners:
+            sub = self._partner(tensordict, name)
+            sets.append((sub, self._read(sub, keys.observation, f"the states of the {name!r} partners")))
+        futures, z_target, z_target_next = self._futures(sets)
+        with torch.no_grad():
+            target, scale = self._target(tensordict, futures[0], futures[0], perm)
 
-        with torch.no_grad(), self.target_encoder_network_params.to_module(self.encoder_network):
-            z_target, z_target_next = self.encoder_network(torch.cat((obs, next_obs), 0)).chunk(2, 0)
-        target = self.target_distance(tensordict, z_target, perm)
+        z_all = self.encoder_network(torch.cat([o for _, o in sets], 0))
+        z = z_all.split(batch)
+        latent = self._pairwise(z[0], z[0], perm)
+        mask = None
+        if self.targets == "same_action":
+            action = self._action(tensordict, batch)
+            mask = (action.unsqueeze(-1) == action.unsqueeze(0)) if perm is None else (action == action[perm])
+            mask = mask.to(latent.dtype)
+        elif self.targets == "coupled_walk" and tensordict.get(keys.walk_action, None) is not None:
+            seq = tensordict.get(keys.walk_action).reshape(batch, -1)  # pairs walked by the same actions
+            same = (seq.unsqueeze(1) == seq.unsqueeze(0)).all(-1) if perm is None else (seq == seq[perm]).all(-1)
+            mask = None if bool(same.all()) else same.to(latent.dtype)
+        out = {
+            "loss_metric": self._error(latent, target, mask),
+            "target_distance": target.mean().detach(),
+            "latent_distance": latent.mean().detach(),
+        }
+        rows = torch.arange(batch, device=obs.device)
+        for k, (name, weight) in enumerate(self.partners.items(), start=1):
+            with torch.no_grad():
+                pair_target, _ = self._target(None, futures[0], futures[k], rows, scale)
+            pair_latent = self._pairwise(z[0], z[k], rows)
+            out[f"loss_{name}_pairs"] = weight * self._error(pair_latent, pair_target)
+            out[f"{name}_target_distance"] = pair_target.mean().detach()
+            out[f"{name}_latent_distance"] = pair_latent.mean().detach()
 
-        z = self.encoder_network(obs)
-        latent = self._pairwise(z, z, perm)
-        if self.distance_loss == "mse":
-            loss_metric = F.mse_loss(latent, target)  # eq. 3
-        else:
-            loss_metric = F.smooth_l1_loss(latent, target)
-
-        # The forward model learns on target latents; no gradient reaches any encoder.
-        prediction = self.forward_model(z_target, action)
-        if self.transition == "deterministic":
-            loss_forward = F.mse_loss(prediction.float(), z_target_next.float())
-        else:
-            mean, std = prediction
-            loss_forward = F.gaussian_nll_loss(mean.float(), z_target_next.float(), std.float().pow(2))
-
-        return TensorDict(
-            {
-                "loss_metric": loss_metric,
-                "loss_forward": loss_forward,
-                "target_distance": target.mean().detach(),
-                "latent_distance": latent.mean().detach(),
-            },
-            batch_size=[],
-        )
+        if self.targets == "latent_model":
+            # The forward model learns on target latents; no gradient reaches any encoder.
+            action = self._action(tensordict, batch)
+            prediction = self.forward_model(z_target, action)
+            if self.transition == "deterministic":
+                out["loss_forward"] = F.mse_loss(prediction.float(), z_target_next.float())
+            else:
+                mean, std = prediction
+                out["loss_forward"] = F.gaussian_nll_loss(mean.float(), z_target_next.float(), std.float().pow(2))
+        return TensorDict(out, batch_size=[])
