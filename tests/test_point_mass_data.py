@@ -141,3 +141,55 @@ def test_dqn_recipe_runs_on_the_point_mass(tmp_path):
         cfg = compose("dqn_her", overrides=overrides)
     summary = run_dqn_her(cfg)
     assert summary["env_steps"] >= 80 and 0.0 <= summary["eval_success_rate"] <= 1.0
+
+
+def _rollout(n, steps, seed, actions_seed=0):
+    env = EgocentricPointMassEnv(**SMALL, batch_size=(n,), seed=seed)
+    td = env.reset()
+    g = torch.Generator().manual_seed(actions_seed)
+    for _ in range(steps):
+        td["action"] = torch.randint(8, (n,), generator=g)
+        _, td = env.step_and_maybe_reset(td)
+    return env, td
+
+
+def test_successor_states_equal_the_env_step_for_every_action():
+    """MuJoCo run from a state for each action gives what the env's own step gives, against
+    walls and obstacles too (agents after random steps: many touch them)."""
+    n = 32
+    env, td = _rollout(n, 8, seed=4)
+    pos, vel = env.successor_states(td["layout"], td["achieved_goal"], td["velocity"])
+    assert pos.shape == vel.shape == (n, 8, 2)
+    for a in range(8):
+        twin, state = _rollout(n, 8, seed=4)  # the same arenas and states, stepped with action a
+        out = twin.step(state.set("action", torch.full((n,), a)))["next"]
+        assert torch.allclose(pos[:, a], out["achieved_goal"], atol=1e-5), a
+        assert torch.allclose(vel[:, a], out["velocity"], atol=1e-4), a
+    # some successors were stopped by a wall or an obstacle: slower than free motion would give
+    free_speed = vel.norm(dim=-1).amax()
+    assert bool((vel.norm(dim=-1) < 0.5 * free_speed).any())
+
+
+def test_decoder_renders_successors_from_the_stored_state():
+    n = 16
+    env, td = _rollout(n, 6, seed=6)
+    codec = PointMassCodec(SMALL)
+    records = codec.transition_record(td.set("action", torch.zeros(n, dtype=torch.int64)).set(
+        "next", td.select("achieved_goal", "velocity", "layout").clone().update(
+            {"reward": torch.zeros(n, 1), "done": torch.zeros(n, 1, dtype=torch.bool),
+             "terminated": torch.zeros(n, 1, dtype=torch.bool), "truncated": torch.zeros(n, 1, dtype=torch.bool)})),
+        torch.arange(n))
+    episodes = codec.episode_record(td)
+    batch = codec.decoder(episodes, successors=True)(records)
+    succ = batch["successors", "observation"]
+    assert succ.shape == (n, 8, *td["observation"].shape[1:]) and succ.dtype == torch.uint8
+    for a in (0, 4):
+        twin, state = _rollout(n, 6, seed=6)
+        out = twin.step(state.set("action", torch.full((n,), a)))["next"]
+        # from the stored state (1/512 cell, float16 velocity): positions within a few 1/512
+        assert torch.allclose(batch["successors", "achieved_goal"][:, a], out["achieved_goal"], atol=0.02), a
+        # the frames are the masked-goal renders of those states: the old frame, then the new one
+        same = (succ[:, a, 3:] == codec.decoder(episodes)._frames(
+            td["layout"], out["achieved_goal"].unsqueeze(1), None)).float().mean()
+        assert same > 0.99, (a, same)
+        assert torch.equal(succ[:, a, :3], batch["observation"][:, 3:])

@@ -75,13 +75,15 @@ class PointMassCodec:
                 successors: bool = False, walk_steps: int = 0, walk_groups: int = 1,
                 partners=()) -> "PointMassDecoder":
         """The decoding transform; ``episodes=None`` when each record carries its ``"obstacles"``."""
-        if successors or walk_steps or partners:
+        if walk_steps or partners:
             raise ValueError(
-                "point-mass datasets do not render successors, walks or partner states yet: use "
-                "multi_step.targets=latent_model (the paper's) with env=point_mass."
+                "point-mass datasets do not render walks or partner states yet: use multi_step.targets="
+                "latent_model or successors, without partners, with env=point_mass."
             )
         obstacles = None if episodes is None else episodes.get("obstacles")
-        return PointMassDecoder(obstacles, device=device, **self.render_kwargs)
+        # successors: MuJoCo run from each stored state for every action, by a one-arena env
+        simulator = self.make_env(batch_size=(), seed=0, image_size=8) if successors else None
+        return PointMassDecoder(obstacles, device=device, simulator=simulator, **self.render_kwargs)
 
 
 class PointMassDecoder(Transform):
@@ -101,11 +103,18 @@ class PointMassDecoder(Transform):
     Keyword Args:
         show_goal: draw the goal disk and line from ``"desired_goal"``.
         device: where sampled batches go (default: CPU).
+        simulator: an :class:`EgocentricPointMassEnv` of the same physics; when given, the
+            batch also holds ``("successors", "observation")`` ``[B, 8, 3 k, S, S]`` (and
+            ``("successors", "achieved_goal" | "velocity")``): MuJoCo run from each stored
+            state (position and velocity, as stored: 1/512 cell and float16) for every action
+            (:meth:`EgocentricPointMassEnv.successor_states`).
         image_size, view_size, goal_radius, agent_radius: as the env that collected the data.
     """
 
-    def __init__(self, obstacles: torch.Tensor | None, *, show_goal: bool = False, device=None, **render_kwargs):
+    def __init__(self, obstacles: torch.Tensor | None, *, show_goal: bool = False, device=None, simulator=None,
+                 **render_kwargs):
         super().__init__()
+        self.simulator = simulator
         self.obstacles = obstacles
         self.show_goal = show_goal
         self.render_kwargs = render_kwargs
@@ -159,6 +168,17 @@ class PointMassDecoder(Transform):
             batch_size=flat.batch_size,
             device=dev,
         )
+        if self.simulator is not None:
+            velocity = flat.get("velocity").to(torch.float32)
+            succ_pos, succ_vel = self.simulator.successor_states(obstacles, positions[:, -1], velocity)
+            actions = succ_pos.shape[1]
+            stacked = torch.cat((positions[:, 1:].unsqueeze(1).expand(-1, actions, -1, -1),
+                                 succ_pos.to(dev).unsqueeze(2)), 2)  # [B, A, k, 2]
+            frames = self._frames(obstacles.repeat_interleave(actions, 0), stacked.flatten(0, 1),
+                                  None if shown is None else shown.repeat_interleave(actions, 0))
+            out.set(("successors", "observation"), frames.reshape(len(frames) // actions, actions, *frames.shape[1:]))
+            out.set(("successors", "achieved_goal"), succ_pos.to(dev))
+            out.set(("successors", "velocity"), succ_vel.to(dev))
         if "index" in tensordict.keys():  # sampler bookkeeping that TorchRL may have added
             out.set("index", tensordict.get("index").reshape(-1))
         return out.reshape(shape)

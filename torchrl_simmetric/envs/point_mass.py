@@ -526,6 +526,43 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             truncated=truncated.unsqueeze(-1).to(dev),
         )
 
+    def successor_states(self, obstacles: torch.Tensor, position: torch.Tensor, velocity: torch.Tensor):
+        """The state after each action from any given states: MuJoCo run from ``(position,
+        velocity)`` in the arena ``obstacles`` for one env step per action (the datasets'
+        successors, ``targets="successors"``). The env's own arenas are left alone.
+
+        Args:
+            obstacles: bool ``[N, G, G]`` obstacle cells.
+            position, velocity: float ``[N, 2]`` (row, col), cells and cells per second.
+
+        Returns:
+            ``(position, velocity)``, float32 ``[N, NUM_ACTIONS, 2]`` each.
+        """
+        model, skip = self._model, self.frame_skip
+        data = getattr(self, "_scratch", None)
+        if data is None:
+            data = self._scratch = mujoco.MjData(model)
+        obstacles = obstacles.cpu()
+        qpos, qvel = position.detach().double().cpu().numpy(), velocity.detach().double().cpu().numpy()
+        n = len(qpos)
+        out_pos = np.empty((n, self.NUM_ACTIONS, 2))
+        out_vel = np.empty((n, self.NUM_ACTIONS, 2))
+        for i in range(n):
+            cells = obstacles[i].nonzero().numpy()
+            if len(cells) > self._num_boxes:
+                raise ValueError(f"{len(cells)} obstacle cells, more than this env's {self._num_boxes} boxes.")
+            boxes = np.tile(np.asarray(PARKED), (self._num_boxes, 1))
+            boxes[: len(cells), :2] = cells + 0.5
+            boxes[: len(cells), 2] = 0.0
+            for a in range(self.NUM_ACTIONS):
+                mujoco.mj_resetData(model, data)
+                data.mocap_pos[self._box_mocap] = boxes
+                data.qpos[:], data.qvel[:] = qpos[i], qvel[i]
+                data.ctrl[:] = self._controls[a]
+                mujoco.mj_step(model, data, skip)
+                out_pos[i, a], out_vel[i, a] = data.qpos, data.qvel
+        return torch.from_numpy(out_pos).float(), torch.from_numpy(out_vel).float()
+
     # ------------------------------------------------------------------ expert
     def expert_action(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The action that best follows a shortest cell path to the goal, for every arena.
