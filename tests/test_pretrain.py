@@ -103,6 +103,7 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
         ("multi_step.tau=0", "multi_step.tau must lie in"),
         ("multi_step.tau=1.5", "multi_step.tau must lie in"),
         ("autocast=bfloat16", "autocast must be one of auto, bf16"),
+        ("multi_step.targets=model", "multi_step.targets must be one of"),
     ]:
         with pytest.raises(ValueError, match=match):
             run_pretraining(config(override, f"out_dir={out}"))

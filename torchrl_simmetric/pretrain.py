@@ -16,7 +16,7 @@ from torchrl.record.loggers import get_logger
 from torchrl_simmetric.config import collect_from_config, open_run_dir, resolve_device
 from torchrl_simmetric.data import load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
-from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
+from torchrl_simmetric.objectives import TARGETS, FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
 from torchrl_simmetric.training import Stage, train_stage
 from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
@@ -195,6 +195,8 @@ def _check_settings(cfg: DictConfig) -> None:
         raise ValueError(f"multi_step.gamma must lie in (0, 1), got {ms.gamma} (the paper uses 0.75).")
     if not 0.0 < float(ms.tau) <= 1.0:
         raise ValueError(f"multi_step.tau must lie in (0, 1], got {ms.tau} (the paper uses 0.005).")
+    if ms.targets not in TARGETS:  # the loss checks it too, but only after psi has trained
+        raise ValueError(f"multi_step.targets must be one of {list(TARGETS)}, got {ms.targets!r}.")
     for name in ("single_step", "multi_step"):
         if int(cfg[name].steps) < 1 or not float(cfg[name].lr) > 0:
             raise ValueError(f"{name}.steps must be >= 1 and {name}.lr > 0, got {cfg[name].steps} and {cfg[name].lr}.")

@@ -1,6 +1,6 @@
 """TorchRL losses: single-step (inverse dynamics) and multi-step (recursive metric)."""
 from torchrl_simmetric.objectives.inverse_dynamics import InverseDynamicsLoss
-from torchrl_simmetric.objectives.recursive_metric import RecursiveMetricLoss, reduce_actions
+from torchrl_simmetric.objectives.recursive_metric import TARGETS, RecursiveMetricLoss, reduce_actions
 from torchrl_simmetric.objectives.target import FusedSoftUpdate
 
-__all__ = ["FusedSoftUpdate", "InverseDynamicsLoss", "RecursiveMetricLoss", "reduce_actions"]
+__all__ = ["TARGETS", "FusedSoftUpdate", "InverseDynamicsLoss", "RecursiveMetricLoss", "reduce_actions"]
