@@ -36,12 +36,18 @@ def tabular_batch(T, walk_actions=None):
     td = TensorDict({"observation": eye[s], "action": a, ("next", "observation"): eye[T[s, a]],
                      ("successors", "observation"): eye[T[s]]}, [len(s)])
     if walk_actions is not None:
-        cur, frames = s, []
-        for w in walk_actions.tolist():
-            cur = T[cur, w]
-            frames.append(eye[cur])
-        td["walk", "observation"] = torch.stack(frames, 1)
+        td["walk", "observation"] = walk_frames(T, s, walk_actions)
     return td
+
+
+def walk_frames(T, states, walk_actions):
+    """One-hot states along the walk of ``walk_actions`` from each of ``states``: ``[N, n, S]``."""
+    eye = torch.eye(T.shape[0])
+    cur, frames = states, []
+    for w in walk_actions.tolist():
+        cur = T[cur, w]
+        frames.append(eye[cur])
+    return torch.stack(frames, 1)
 
 
 def train(targets, steps, *, walk_steps=3, seed=0, lr=3e-3, tau=0.05, **kwargs):
@@ -196,11 +202,7 @@ def _states_batch(T, states, like, walk):
     a = like["action"]
     td = TensorDict({"observation": eye[states], ("next", "observation"): eye[T[states, a]],
                      ("successors", "observation"): eye[T[states]]}, [len(states)])
-    cur, frames = states, []
-    for w in walk.tolist():
-        cur = T[cur, w]
-        frames.append(eye[cur])
-    td["walk", "observation"] = torch.stack(frames, 1)
+    td["walk", "observation"] = walk_frames(T, states, walk)
     return td
 
 

@@ -17,7 +17,7 @@ from torchrl_simmetric.config import collect_from_config, open_run_dir, resolve_
 from torchrl_simmetric.data import load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
 from torchrl_simmetric.objectives import TARGETS, FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
-from torchrl_simmetric.training import Stage, train_stage
+from torchrl_simmetric.training import Stage, resolve_autocast, train_stage
 from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
 __all__ = [
@@ -207,8 +207,6 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
 
     Returns the summary written to ``out_dir/summary.json``.
     """
-    from torchrl_simmetric.training import resolve_autocast
-
     started = time.perf_counter()
     device = resolve_device(cfg.device)
     autocast, autocast_reason = resolve_autocast(cfg.autocast, device)  # an unknown name fails here
@@ -263,7 +261,9 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     # 3. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
     psi.eval().requires_grad_(False)
     phi = build_encoder(observation_shape, cfg.encoder).to(device)
-    rb_phi = load_dataset(dataset_dir, batch_size=int(cfg.batch_size), device=device, **multi_step_data(cfg))
+    extras = multi_step_data(cfg)  # the paper's targets need nothing beyond psi's batches
+    needs_more = extras["successors"] or extras["walk_steps"] or extras["partners"]
+    rb_phi = load_dataset(dataset_dir, batch_size=int(cfg.batch_size), device=device, **extras) if needs_more else rb
     stage = multi_step_stage(cfg, phi, psi, num_actions, rb_phi.sample)
     summary["multi_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "multi_step.pt", **common)
     save_encoder(phi, run_dir / "multi_step_encoder.pt", kind="multi_step", env=env_record)
