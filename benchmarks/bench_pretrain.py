@@ -72,7 +72,7 @@ def bare_single_step(stage, batch, autocast: str | None):
         for p in params:
             p.grad = None
         with autocast_context(obs.device, autocast):
-            z, z_next = loss.encoder(torch.cat((obs, nxt), 0)).chunk(2, 0)
+            z, z_next = loss.encoder_network(torch.cat((obs, nxt), 0)).chunk(2, 0)
             logits = loss.inverse_model(z, z_next)
         F.cross_entropy(logits.float(), action).backward()
     return step

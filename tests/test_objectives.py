@@ -141,13 +141,13 @@ def test_gradients_reach_only_their_networks(transition):
     out["loss_metric"].backward(retain_graph=True)
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in encoder.parameters())
     assert all(p.grad is None for p in forward_model.parameters())
-    assert all(p.grad is None for p in loss.base_encoder.parameters())
+    assert all(p.grad is None for p in loss.base_encoder.module.parameters())
     for p in encoder.parameters():
         p.grad = None
     out["loss_forward"].backward()
     assert all(p.grad is None for p in encoder.parameters())
     assert all(p.grad is not None for p in forward_model.parameters())
-    assert all(not p.requires_grad for p in loss.base_encoder.parameters())
+    assert not any(p is q for p in loss.parameters() for q in loss.base_encoder.module.parameters())
 
 
 def test_soft_update_is_the_ema_of_algorithm_1():

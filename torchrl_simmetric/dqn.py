@@ -382,8 +382,7 @@ def run_dqn_her(cfg) -> dict:
 
     from torchrl_simmetric.config import env_kwargs as kwargs_of, open_run_dir, resolve_device
     from torchrl_simmetric.data.her import HER_STRATEGIES
-    from torchrl_simmetric.modules import CoordConvEncoder
-    from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
+    from torchrl_simmetric.pretrain import ENCODER_KINDS, build_encoder, load_encoder
     from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
 
     # 1. Inputs, checked before any work.
@@ -407,11 +406,7 @@ def run_dqn_her(cfg) -> dict:
     probe = codec.make_env(seed=0)
     observation_shape = tuple(probe.observation_spec["observation"].shape[-3:])
     if cfg.init == "none":
-        encoder = CoordConvEncoder(
-            observation_shape, latent_dim=int(cfg.encoder.latent_dim),
-            hidden_channels=list(cfg.encoder.hidden_channels), kernel_sizes=list(cfg.encoder.kernel_sizes),
-            pool_after=list(cfg.encoder.pool_after), coordinates=str(cfg.encoder.get("coordinates", "absolute")),
-        )
+        encoder = build_encoder(observation_shape, cfg.encoder)
     else:
         encoder = load_encoder(cfg.encoder_path, cfg.init)
         if tuple(encoder.observation_shape) != observation_shape:

@@ -84,6 +84,7 @@ def build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
         kernel_sizes=list(cfg.kernel_sizes),
         pool_after=list(cfg.pool_after),
         coordinates=str(cfg.get("coordinates", "absolute")),
+        init=str(cfg.get("init", "kaiming")),
     )
 
 
@@ -172,6 +173,38 @@ def multi_step_stage(cfg: DictConfig, phi: CoordConvEncoder, psi: nn.Module, num
                  hooks=hooks)
 
 
+@torch.no_grad()
+def init_from_base(phi: CoordConvEncoder, psi: CoordConvEncoder, observation: torch.Tensor) -> float:
+    """Start phi as psi scaled so that its mean l1 distance over ``observation`` (a batch) is 1,
+    i.e. phi's distances are C / mean(C), the first term of eq. 2 under
+    ``base_scale=batch_mean`` (``multi_step.init=psi``); returns the factor. Both encoders must
+    have the same architecture."""
+    if phi.config != psi.config:
+        raise ValueError(
+            "multi_step.init=psi copies psi's weights into phi, so both need the same encoder settings; got "
+            f"phi {phi.config} and psi {psi.config} (e.g. a single_step.from_run psi built differently): "
+            "use multi_step.init=fresh or the same encoder settings."
+        )
+    phi.load_state_dict(psi.state_dict())
+    return scale_to_mean_distance(phi, observation, 1.0)
+
+
+#: multi_step.init=small: phi's fresh mean l1 distance, in units of the target's mean (~1).
+SMALL_START = 0.01
+
+
+@torch.no_grad()
+def scale_to_mean_distance(encoder: CoordConvEncoder, observation: torch.Tensor, mean: float) -> float:
+    """Scale ``encoder``'s latent exactly so that its mean l1 distance over ``observation`` (a
+    batch) is ``mean``; returns the factor."""
+    z = encoder(observation).float()
+    current = torch.cdist(z, z, p=1).mean().item()
+    if not current > 0:
+        raise ValueError("the encoder's latents do not vary over the batch: there is no distance to scale.")
+    encoder.scale_output_(mean / current)
+    return mean / current
+
+
 def _model_reset(model: nn.Module, optimizer: torch.optim.Optimizer, every: int):
     """A stage hook that re-initialises the forward model P (and forgets its Adam moments)
     every ``every`` steps (``multi_step.reset_model_every``)."""
@@ -195,6 +228,8 @@ def _check_settings(cfg: DictConfig) -> None:
         raise ValueError(f"multi_step.gamma must lie in (0, 1), got {ms.gamma} (the paper uses 0.75).")
     if not 0.0 < float(ms.tau) <= 1.0:
         raise ValueError(f"multi_step.tau must lie in (0, 1], got {ms.tau} (the paper uses 0.005).")
+    if ms.get("init", "fresh") not in ("fresh", "psi", "small"):
+        raise ValueError(f"multi_step.init must be fresh, psi or small, got {ms.init!r}.")
     if ms.targets not in TARGETS:  # the loss checks it too, but only after psi has trained
         raise ValueError(f"multi_step.targets must be one of {list(TARGETS)}, got {ms.targets!r}.")
     for name in ("single_step", "multi_step"):
@@ -264,6 +299,10 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     extras = multi_step_data(cfg)  # the paper's targets need nothing beyond psi's batches
     needs_more = extras["successors"] or extras["walk_steps"] or extras["partners"]
     rb_phi = load_dataset(dataset_dir, batch_size=int(cfg.batch_size), device=device, **extras) if needs_more else rb
+    if cfg.multi_step.init == "psi":
+        init_from_base(phi, psi, rb.sample()["observation"])
+    elif cfg.multi_step.init == "small":
+        scale_to_mean_distance(phi, rb.sample()["observation"], SMALL_START)
     stage = multi_step_stage(cfg, phi, psi, num_actions, rb_phi.sample)
     summary["multi_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "multi_step.pt", **common)
     save_encoder(phi, run_dir / "multi_step_encoder.pt", kind="multi_step", env=env_record)

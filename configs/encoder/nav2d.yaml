@@ -5,3 +5,4 @@ hidden_channels: [64, 64, 64, 96, 96]
 kernel_sizes: [1, 1, 1, 3, 3, 3]
 pool_after: [1, 1, 1, 2, 2, 1]
 coordinates: absolute     # paper (CoordConv): absolute | agent_relative (offsets from the agent)
+init: kaiming             # deviation: He-normal for ReLU stacks | torch (PyTorch's default: fresh latents ~1e-4)

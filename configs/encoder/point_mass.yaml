@@ -4,3 +4,4 @@ latent_dim: 196           # paper: 196
 hidden_channels: [32, 32, 64, 64, 96, 96]
 kernel_sizes: [3, 3, 3, 3, 3, 3, 3]
 pool_after: [2, 2, 2, 2, 1, 1, 1]
+init: kaiming             # deviation: He-normal for ReLU stacks | torch (PyTorch's default: fresh latents ~1e-4)

@@ -6,11 +6,15 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["CoordConvEncoder", "COORDINATES", "coordinate_channels"]
+__all__ = ["CoordConvEncoder", "COORDINATES", "INITS", "coordinate_channels"]
 
 #: What the two coordinate channels hold (``coordinates=``): the pixel's position in the image
 #: (CoordConv, the paper), or its offset from the agent's pixel.
 COORDINATES = ("absolute", "agent_relative")
+
+
+#: Fresh-weight schemes of :class:`CoordConvEncoder` (``init=``).
+INITS = ("kaiming", "torch")
 
 
 def coordinate_channels(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
@@ -49,6 +53,12 @@ class CoordConvEncoder(nn.Module):
             from the agent, which the absolute coordinates do not tell them (deviation from
             the paper, for Nav2D; same cost).
         agent_channel: the input channel that marks the agent (Nav2D: 1).
+        init: the fresh weights. ``"kaiming"`` (default): He-normal weights for ReLU stacks
+            (fan-in) and zero biases, so the activations keep their scale through the layers
+            (a fresh Nav2D encoder's latents vary over states with a median std of ~0.12).
+            ``"torch"``: PyTorch's default layer init, which shrinks the signal ~2.4x per
+            layer: fresh latents vary with std ~5e-4 and ~30 % of them are constant (this
+            project's encoders before issue 13; its psi sat at chance for ~1,100 steps).
 
     Examples:
         >>> enc = CoordConvEncoder((3, 20, 20))
@@ -67,8 +77,11 @@ class CoordConvEncoder(nn.Module):
         channels_last: bool = True,
         coordinates: str = "absolute",
         agent_channel: int = 1,
+        init: str = "kaiming",
     ):
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"init must be one of {list(INITS)}, got {init!r}.")
         if coordinates not in COORDINATES:
             raise ValueError(f"coordinates must be one of {list(COORDINATES)}, got {coordinates!r}.")
         if len(observation_shape) != 3:
@@ -105,6 +118,11 @@ class CoordConvEncoder(nn.Module):
             in_ch = out_ch
         layers += [nn.AdaptiveMaxPool2d(1), nn.Flatten()]
         self.net = nn.Sequential(*layers)
+        if init == "kaiming":
+            for layer in self.net:
+                if isinstance(layer, nn.Conv2d):
+                    nn.init.kaiming_normal_(layer.weight, mode="fan_in", nonlinearity="relu")
+                    nn.init.zeros_(layer.bias)
         self.channels_last = bool(channels_last)
         if self.channels_last:
             self.net.to(memory_format=torch.channels_last)
@@ -113,6 +131,17 @@ class CoordConvEncoder(nn.Module):
     def config(self) -> dict:
         """Constructor arguments that rebuild this encoder (saved with trained weights)."""
         return dict(self._config)
+
+    @torch.no_grad()
+    def scale_output_(self, factor: float) -> None:
+        """Multiply the latent by ``factor > 0`` exactly, in place: the last convolution's
+        weight and bias are scaled (ReLU and max-pooling commute with a positive scale), so
+        distances between latents keep their ratios."""
+        if not factor > 0:
+            raise ValueError(f"the scale factor must be > 0, got {factor}.")
+        last = [m for m in self.net if isinstance(m, nn.Conv2d)][-1]
+        last.weight.mul_(factor)
+        last.bias.mul_(factor)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         if tuple(observation.shape[-3:]) != self.observation_shape:

@@ -3,12 +3,18 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.utils import NestedKey
 from torch import nn
+from torchrl.data import TensorSpec
 
+from torchrl_simmetric.objectives._inputs import action_indices, batch_shape, no_value_estimator, read, spec_encoding
 from torchrl_simmetric.objectives.common import TransitionLoss
 
 __all__ = ["InverseDynamicsLoss"]
+
+# state_dict prefixes before the encoder and inverse model became functional parameters.
+_LEGACY_PREFIXES = {"encoder.": "encoder_network_params.", "inverse_model.": "inverse_model_params."}
 
 
 class InverseDynamicsLoss(TransitionLoss):
@@ -18,20 +24,44 @@ class InverseDynamicsLoss(TransitionLoss):
     caused each transition, predicted from the encoded state and next state. Gradients reach
     the encoder and the inverse model.
 
+    The batch may have any leading batch shape ``[*B]`` (its ``batch_size``: a replay buffer's
+    ``[B]``, a collector's ``[T, B]``): its ``prod(B)`` transitions are flattened (row-major) into
+    one batch, so the loss equals that of ``tensordict.reshape(-1)``.
+
+    Actions: ``"action"`` may be an integer index ``[*B]`` or ``[*B, 1]`` (TorchRL's
+    ``Categorical``) or a one-hot ``[*B, A]``, bool or numeric (``OneHot``, e.g. a ``GymEnv``'s
+    default). ``action_spec`` states which; without it the shape and dtype decide and a one-hot
+    is checked to be one (a host sync per call). Float indices, continuous actions and several
+    sub-actions per transition (``MultiCategorical`` / ``MultiOneHot``) are refused with a
+    ``ValueError`` saying what to do (a joint action, or ``ActionDiscretizer``).
+
+    The encoder and the inverse model are TorchRL functional networks
+    (``convert_to_functional``): their parameters are ``loss.encoder_network_params`` and
+    ``loss.inverse_model_params`` (the very ``nn.Parameter`` objects of the modules passed in,
+    which training updates in place) and ``loss.get_stateful_net("encoder_network")`` returns a
+    copy of psi holding them. ``load_state_dict`` also reads the state dicts this loss wrote
+    before (``encoder.*`` / ``inverse_model.*`` keys).
+
     Args:
-        encoder: ``observation [B, ...] -> z [B, D]`` (psi).
-        inverse_model: ``(z, z_next) -> logits [B, num_actions]`` (ID).
+        encoder: ``observation [N, ...] -> z [N, D]`` (psi).
+        inverse_model: ``(z, z_next) -> logits [N, num_actions]`` (ID).
 
     Keyword Args:
-        forward_model: optional latent forward model ``(z, action) -> z_next``; when given,
+        forward_model: optional latent forward model ``(z, action int64 [N]) -> z_next``; when given,
             ``loss_forward = forward_coef * MSE(P(psi(x), a), psi(x'))`` is added with gradients
             into the encoder too, as in the authors' released code (which used 0.8). The paper
-            trains the inverse model alone (the default).
+            trains the inverse model alone (the default). A plain submodule
+            (``loss.forward_model``), as in :class:`RecursiveMetricLoss`.
         forward_coef: weight of that term.
+        action_spec: the env's action spec (TorchRL ``Categorical`` or ``OneHot``, or a
+            ``Composite`` holding ``"action"``); optional, see Actions above. Its number of
+            actions must match the inverse model's logits.
 
     Returns (``forward``):
         a TensorDict with ``"loss_inverse"`` (and ``"loss_forward"`` with a forward model),
-        and the detached diagnostic ``"accuracy"`` (share of actions predicted exactly).
+        and the detached diagnostic ``"accuracy"`` (share of actions predicted exactly); the
+        keys are :attr:`out_keys`. A missing input raises a ``KeyError`` naming the key and the
+        ``set_keys(...)`` that points the loss elsewhere.
 
     Examples:
         >>> from torchrl_simmetric.modules import CoordConvEncoder, InverseDynamicsHead
@@ -42,7 +72,17 @@ class InverseDynamicsLoss(TransitionLoss):
         ...                  ("next", "observation"): torch.randn(8, 3, 20, 20)}, [8])
         >>> sorted(loss(td).keys())
         ['accuracy', 'loss_inverse']
+        >>> one_hot = td.set("action", torch.nn.functional.one_hot(td["action"], 4).bool())
+        >>> sorted(loss(one_hot).keys()) == sorted(loss.out_keys)
+        True
     """
+
+    encoder_network: nn.Module
+    encoder_network_params: TensorDictParams
+    target_encoder_network_params: TensorDictParams
+    inverse_model: nn.Module
+    inverse_model_params: TensorDictParams
+    target_inverse_model_params: TensorDictParams
 
     def __init__(
         self,
@@ -51,26 +91,54 @@ class InverseDynamicsLoss(TransitionLoss):
         *,
         forward_model: nn.Module | None = None,
         forward_coef: float = 0.8,
+        action_spec: TensorSpec | None = None,
     ):
         super().__init__()
-        self.encoder = encoder
-        self.inverse_model = inverse_model
+        self.action_encoding, self.num_actions = spec_encoding(action_spec) if action_spec is not None else (None, None)
+        # Registered in this order so that loss.parameters() keeps the order of the
+        # plain-submodule layout (encoder, inverse model, forward model): old optimiser
+        # checkpoints still line up.
+        self.convert_to_functional(encoder, "encoder_network")
+        self.convert_to_functional(inverse_model, "inverse_model")
         self.forward_model = forward_model
         self.forward_coef = float(forward_coef)
+        self._out_keys = None
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        """The entries :meth:`forward` writes: loss terms, then diagnostics."""
+        if self._out_keys is None:
+            return ["loss_inverse"] + (["loss_forward"] if self.forward_model is not None else []) + ["accuracy"]
+        return self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, values) -> None:  # select_out_keys
+        self._out_keys = list(values)
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        raise no_value_estimator(self)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
-        obs = tensordict.get(keys.observation)
-        next_obs = tensordict.get(keys.next_observation)
-        action = tensordict.get(keys.action).long()
+        obs = read(tensordict, keys.observation, field="observation", why="the states x")
+        next_obs = read(tensordict, keys.next_observation, field="next_observation", why="the next states x'")
+        action = read(tensordict, keys.action, field="action", why="the action of each transition")
+        shape = batch_shape(tensordict, obs)
+        n, dims = shape.numel(), len(shape)
+        # Leading batch dims flattened: one row per transition, the class dim last.
+        obs, next_obs = obs.reshape(n, *obs.shape[dims:]), next_obs.reshape(n, *next_obs.shape[dims:])
         # One encoder pass over x and x' together (same weights, one batch).
-        z, z_next = self.encoder(torch.cat((obs, next_obs), 0)).chunk(2, 0)
+        z, z_next = self.encoder_network(torch.cat((obs, next_obs), 0)).chunk(2, 0)
         logits = self.inverse_model(z, z_next)
-        if action.shape != logits.shape[:-1]:
+        num_actions = logits.shape[-1]
+        if self.num_actions is not None and self.num_actions != num_actions:
             raise ValueError(
-                f"expected one action index per transition (shape {tuple(logits.shape[:-1])}), got "
-                f"{tuple(action.shape)}: store actions as class indices, not one-hot."
+                f"action_spec has {self.num_actions} actions but the inverse model gives {num_actions} logits: "
+                "build the inverse model for the env's action space."
             )
+        action = action_indices(
+            action, batch_shape=shape, key=keys.action, encoding=self.action_encoding, num_actions=num_actions
+        ).reshape(n)
         out = {
             # Eq. (5): cross-entropy of the taken action.
             "loss_inverse": F.cross_entropy(logits.float(), action),
@@ -80,3 +148,24 @@ class InverseDynamicsLoss(TransitionLoss):
             predicted = self.forward_model(z, action)
             out["loss_forward"] = self.forward_coef * F.mse_loss(predicted.float(), z_next.float())
         return TensorDict(out, batch_size=[])
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        """Read state dicts of the plain-submodule layout too (``encoder.*``, ``inverse_model.*``)."""
+        legacy = [k for k in state_dict if any(k.startswith(prefix + old) for old in _LEGACY_PREFIXES)]
+        for key in legacy:
+            old, new = next((o, n) for o, n in _LEGACY_PREFIXES.items() if key.startswith(prefix + o))
+            state_dict[prefix + new + key[len(prefix + old):]] = state_dict.pop(key)
+        if legacy:
+            # That layout did not save non-persistent buffers (e.g. CoordConv's coordinate
+            # channels); the functional parameters hold them: they keep their values.
+            for name in ("encoder_network", "inverse_model"):
+                module = getattr(self, name)
+                transient = {
+                    f"{sub_name}.{b}" if sub_name else b
+                    for sub_name, sub in module.named_modules()
+                    for b in sub._non_persistent_buffers_set
+                }
+                for key, value in getattr(self, name + "_params").state_dict(prefix=f"{prefix}{name}_params.").items():
+                    if key[len(f"{prefix}{name}_params."):] in transient:
+                        state_dict.setdefault(key, value)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)

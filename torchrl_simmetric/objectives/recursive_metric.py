@@ -10,9 +10,19 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl.data import TensorSpec
+
+from torchrl_simmetric.objectives._inputs import (
+    action_indices,
+    batch_shape,
+    key_str,
+    no_value_estimator,
+    read,
+    spec_encoding,
+)
 from torchrl_simmetric.objectives.common import TransitionLoss
 
-__all__ = ["RecursiveMetricLoss", "reduce_actions", "TARGETS"]
+__all__ = ["FrozenModule", "RecursiveMetricLoss", "reduce_actions", "TARGETS"]
 
 ActionReduction = Callable[[torch.Tensor], torch.Tensor]
 
@@ -39,8 +49,46 @@ def _check_choice(name: str, value, choices) -> None:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}.")
 
 
-def _key_str(key: NestedKey) -> str:
-    return repr(key if isinstance(key, str) else tuple(key))
+class FrozenModule(nn.Module):
+    """A module called without gradient, whose wrapped module is never trained or saved
+    through it: the base encoder psi of :class:`RecursiveMetricLoss`.
+
+    The wrapped module is not registered: its parameters are not in ``parameters()`` (no
+    optimiser over the loss reaches them), their ``requires_grad`` flags and the module's
+    train/eval mode are left as its owner set them, and its weights are in ``state_dict()``
+    only with ``save=True`` (under this module's prefix, with the wrapped module's own keys;
+    ``load_state_dict`` then writes them back into it). Device and dtype moves (``loss.to``)
+    reach it, as they reach every network of a TorchRL loss.
+    """
+
+    def __init__(self, module: nn.Module, *, save: bool = False):
+        super().__init__()
+        self.__dict__["module"] = module  # bypasses nn.Module registration
+        self.save = bool(save)
+
+    def forward(self, *args, **kwargs):
+        with torch.no_grad():
+            return self.module(*args, **kwargs)
+
+    def _apply(self, fn, *args, **kwargs):
+        self.module._apply(fn, *args, **kwargs)
+        return super()._apply(fn, *args, **kwargs)
+
+    def _save_to_state_dict(self, destination, prefix, keep_vars):
+        if self.save:
+            for key, value in self.module.state_dict(keep_vars=keep_vars).items():
+                destination[prefix + key] = value
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        if not self.save:
+            return  # not part of the loss's state (older checkpoints held it: ignored)
+        entries = {key[len(prefix):]: value for key, value in state_dict.items() if key.startswith(prefix)}
+        result = self.module.load_state_dict(entries, strict=False)
+        missing_keys.extend(prefix + key for key in result.missing_keys)
+        unexpected_keys.extend(prefix + key for key in result.unexpected_keys)
+
+    def extra_repr(self) -> str:
+        return f"module={type(self.module).__name__}, save={self.save}"
 
 
 @dataclass
@@ -107,11 +155,33 @@ class RecursiveMetricLoss(TransitionLoss):
     stays the metric; with the sampled ``coupled_walk`` targets the relative and log errors
     are minimised below the mean target (a bias towards the smaller samples).
 
+    Batch dims: the batch may have any leading shape ``[*B]`` (its ``batch_size``: a replay
+    buffer's ``[B]``, a collector's ``[T, B]``). It is flattened row-major into ``N = prod(B)``
+    samples, as ``tensordict.reshape(-1)`` would, sub-tensordicts included (successors ``[*B,
+    A, ...]``, walks ``[*B, n, ...]``, partners ``[*B, ...]``), and the pairs are taken over all
+    ``N`` samples: the loss equals that of the flattened batch. Below, ``B`` is that ``N``.
+
+    Actions (read by ``latent_model`` and ``same_action`` only): an integer index ``[*B]`` or
+    ``[*B, 1]`` (TorchRL's ``Categorical``) or a one-hot ``[*B, num_actions]``, bool or numeric
+    (``OneHot``, e.g. a ``GymEnv``'s default), decoded to the int64 index the forward model
+    gets. ``action_spec`` states the encoding; without it the shape and dtype decide and a
+    one-hot is checked to be one (a host sync per call). Float indices, continuous actions and
+    several sub-actions per transition (``MultiCategorical`` / ``MultiOneHot``) are refused with
+    a ``ValueError`` saying what to do (a joint action, or ``ActionDiscretizer``).
+
     Optimise ``loss.encoder_network_params`` with ``loss_metric`` (+ pair terms) and
     ``loss.forward_model.parameters()`` with ``loss_forward`` (summing the terms and using one
     optimiser over ``loss.parameters()`` is equivalent, as their gradients do not overlap).
     The target encoder phi_bar is a TorchRL target parameter set: ``SoftUpdate(loss, tau)`` is
     the exponential moving average of Algorithm 1.
+
+    The base encoder psi is used, never changed: it is held by ``loss.base_encoder`` (a
+    :class:`FrozenModule`; the module passed in is ``loss.base_encoder.module``), called under
+    ``torch.no_grad()``, and kept out of ``parameters()``. Its ``requires_grad`` flags and
+    train/eval mode stay as you set them (call ``psi.eval()`` yourself if it has dropout or
+    batch norm); its weights are read live, so psi may be trained before or after the loss is
+    built; ``loss.to(...)`` moves it with the other networks. Whether its weights are in the
+    loss's ``state_dict`` is ``save_base_encoder``'s choice.
 
     Args:
         encoder: ``observation [B, ...] -> z [B, D]`` (phi).
@@ -121,10 +191,11 @@ class RecursiveMetricLoss(TransitionLoss):
 
     Keyword Args:
         base_encoder: frozen encoder psi; ``C(x, y) = ||psi(x) - psi(y)||_1`` (the paper).
-        base_distance: instead of ``base_encoder``, any ``C``: a callable taking the batch
-            tensordict and returning ``[B, B]`` or, action-dependent, ``[B, B, num_actions]``
-            (all-pairs targets without partners, not ``coupled_walk``).
-        num_actions: size of the discrete action space.
+        base_distance: instead of ``base_encoder``, any ``C``: a callable taking the
+            (flattened) batch tensordict and returning ``[B, B]`` or, action-dependent,
+            ``[B, B, num_actions]`` (all-pairs targets without partners, not ``coupled_walk``).
+        num_actions: size of the discrete action space; may be left out when
+            ``action_spec`` gives it.
         gamma: discount of eq. 2 (paper: 0.75).
         targets: one of :data:`TARGETS` (above; the paper: ``"latent_model"``).
         action_reduction: ``"mean"`` (paper), ``"max"`` (bisimulation-style), or a callable
@@ -139,12 +210,34 @@ class RecursiveMetricLoss(TransitionLoss):
             batch's pairs, a scale-free target that keeps the metric's magnitude near 1
             whatever psi's scale (partner pairs use the same divisor).
         partners: ``{name: weight}`` of the extra pair terms (above).
+        action_spec: the env's action spec (TorchRL ``Categorical`` or ``OneHot``, or a
+            ``Composite`` holding ``"action"``); optional, see Actions above.
+        save_base_encoder: put psi's weights in ``state_dict()`` (under ``base_encoder.``,
+            with psi's own keys), so that ``load_state_dict`` restores them into psi. Default
+            ``False``: a checkpoint of the loss holds phi, phi_bar and P only, psi being saved
+            where it was trained (``pretrain`` writes ``single_step_encoder.pt``); the
+            ``base_encoder.*`` entries of older checkpoints are then ignored on loading.
 
     Returns (``forward``):
         ``"loss_metric"``, ``"loss_forward"`` (``latent_model``), ``"loss_<name>_pairs"`` per
         partner, and detached diagnostics ``"target_distance"`` (mean d_hat),
         ``"latent_distance"`` (mean ``||phi(x) - phi(y)||_1``), ``"<name>_target_distance"``,
-        ``"<name>_latent_distance"``.
+        ``"<name>_latent_distance"``; the keys are :attr:`out_keys`. A missing input raises a
+        ``KeyError`` naming the key and the ``set_keys(...)`` that points the loss elsewhere.
+
+    Examples:
+        >>> from torch import nn
+        >>> from torchrl.data import OneHot
+        >>> from torchrl_simmetric.modules import ForwardModel
+        >>> psi, phi = nn.Linear(5, 4), nn.Linear(5, 8)
+        >>> loss = RecursiveMetricLoss(phi, ForwardModel(8, 3), base_encoder=psi, action_spec=OneHot(3))
+        >>> td = TensorDict({"observation": torch.randn(4, 6, 5),  # a collector's [T, B]
+        ...                  "action": torch.nn.functional.one_hot(torch.randint(3, (4, 6)), 3),
+        ...                  ("next", "observation"): torch.randn(4, 6, 5)}, [4, 6])
+        >>> sorted(loss(td).keys()) == sorted(loss.out_keys)
+        True
+        >>> psi.weight.requires_grad, any(p is psi.weight for p in loss.parameters())
+        (True, False)
     """
 
     @dataclass
@@ -169,7 +262,7 @@ class RecursiveMetricLoss(TransitionLoss):
         *,
         base_encoder: nn.Module | None = None,
         base_distance: Callable[[TensorDictBase], torch.Tensor] | None = None,
-        num_actions: int,
+        num_actions: int | None = None,
         gamma: float = 0.75,
         targets: str = "latent_model",
         action_reduction: str | ActionReduction = "mean",
@@ -179,8 +272,15 @@ class RecursiveMetricLoss(TransitionLoss):
         transition: str = "deterministic",
         base_scale: str = "none",
         partners: Mapping[str, float] | None = None,
+        action_spec: TensorSpec | None = None,
+        save_base_encoder: bool = False,
     ):
         super().__init__()
+        action_encoding, spec_actions = spec_encoding(action_spec) if action_spec is not None else (None, None)
+        if num_actions is None:
+            num_actions = spec_actions
+        if num_actions is None:
+            raise ValueError("num_actions is required (or an action_spec that gives it).")
         if (base_encoder is None) == (base_distance is None):
             raise ValueError(
                 "pass exactly one of base_encoder (C = l1 distance of a frozen encoder, the paper) "
@@ -197,6 +297,8 @@ class RecursiveMetricLoss(TransitionLoss):
             )
         if not isinstance(num_actions, int) or num_actions < 1:
             raise ValueError(f"num_actions must be a positive int, got {num_actions!r}.")
+        if spec_actions is not None and spec_actions != num_actions:
+            raise ValueError(f"num_actions={num_actions} but action_spec has {spec_actions} actions: pass one of them.")
         _check_choice("targets", targets, TARGETS)
         if not callable(action_reduction):
             _check_choice("action_reduction", action_reduction, _REDUCTIONS + ("a callable",))
@@ -233,11 +335,12 @@ class RecursiveMetricLoss(TransitionLoss):
             )
         self.convert_to_functional(encoder, "encoder_network", create_target_params=True)
         self.forward_model = forward_model
-        if base_encoder is not None:
-            base_encoder.requires_grad_(False)
-        self.base_encoder = base_encoder
+        # psi is used, never changed: no requires_grad_ / eval on the caller's module, and
+        # out of parameters() (see FrozenModule).
+        self.base_encoder = FrozenModule(base_encoder, save=save_base_encoder) if base_encoder is not None else None
         self.base_distance = base_distance
         self.num_actions = num_actions
+        self.action_encoding = action_encoding
         self.gamma = float(gamma)
         self.targets = targets
         self.action_reduction = action_reduction
@@ -247,6 +350,7 @@ class RecursiveMetricLoss(TransitionLoss):
         self.transition = transition
         self.base_scale = base_scale
         self.partners = {name: float(weight) for name, weight in partners.items()}
+        self._out_keys = None
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -261,17 +365,44 @@ class RecursiveMetricLoss(TransitionLoss):
             out.append((*root, name))
         return out
 
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        """The entries :meth:`forward` writes: loss terms, then diagnostics."""
+        if self._out_keys is not None:
+            return self._out_keys
+        out = ["loss_metric"] + (["loss_forward"] if self.targets == "latent_model" else [])
+        out += [f"loss_{name}_pairs" for name in self.partners]
+        out += ["target_distance", "latent_distance"]
+        for name in self.partners:
+            out += [f"{name}_target_distance", f"{name}_latent_distance"]
+        return out
+
+    @out_keys.setter
+    def out_keys(self, values) -> None:  # select_out_keys
+        self._out_keys = list(values)
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        raise no_value_estimator(self)
+
     # ------------------------------------------------------------------ reading the batch
-    def _read(self, tensordict: TensorDictBase, key: NestedKey, why: str) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            field = next(f for f in ("observation", "action", "next_observation", "successors", "walk")
-                         if getattr(self.tensor_keys, f) == key)
-            raise KeyError(
-                f"the batch has no {_key_str(key)} ({why}): add it, or point the loss at your key with "
-                f"loss.set_keys({field}=...)."
+    def _read(self, tensordict: TensorDictBase, field: str, why: str, root: NestedKey = ()) -> torch.Tensor:
+        """The entry of ``tensor_keys.<field>``, or a ``KeyError`` naming it and its ``set_keys``."""
+        return read(tensordict, getattr(self.tensor_keys, field), field=field, why=why, root=root)
+
+    def _flat_batch(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The batch with one flat batch dim (row-major, sub-tensordicts too) and, where the
+        targets read actions, int64 indices in place of the actions. A shallow copy when
+        anything changes: the caller's tensordict is never written."""
+        if self.targets in ("latent_model", "same_action"):
+            obs = self._read(tensordict, "observation", "the states")
+            raw = self._read(tensordict, "action", "the action of each transition")
+            action = action_indices(
+                raw, batch_shape=batch_shape(tensordict, obs), key=self.tensor_keys.action,
+                encoding=self.action_encoding, num_actions=self.num_actions,
             )
-        return value
+            if action is not raw:
+                tensordict = tensordict.copy().set(self.tensor_keys.action, action)
+        return tensordict.reshape(-1) if tensordict.batch_dims > 1 else tensordict
 
     def _partner(self, tensordict: TensorDictBase, name: str) -> TensorDictBase:
         root = self.tensor_keys.partners
@@ -279,7 +410,7 @@ class RecursiveMetricLoss(TransitionLoss):
         sub = tensordict.get((*root, name), None)
         if sub is None:
             raise KeyError(
-                f"the batch has no {_key_str((*root, name))} (the partner states of partners={{{name!r}: ...}}): "
+                f"the batch has no {key_str((*root, name))} (the partner states of partners={{{name!r}: ...}}): "
                 "sample them with the dataset (e.g. load_dataset(..., partners=...)), or move them there with "
                 "loss.set_keys(partners=...)."
             )
@@ -347,28 +478,30 @@ class RecursiveMetricLoss(TransitionLoss):
         return a.unsqueeze(-1).expand(len(a), len(a)) if perm is None else a
 
     # ------------------------------------------------------------------ encodings
-    def _inputs(self, tensordict: TensorDictBase, obs: torch.Tensor, first: bool):
-        """What the target needs encoded for one set of states (flat batches): the inputs of
-        phi_bar and of psi, each a list of ``[N_i, ...]`` observation tensors, states first."""
+    def _inputs(self, tensordict: TensorDictBase, obs: torch.Tensor, first: bool, root: NestedKey = ()):
+        """What the target needs encoded for one set of states (flat batches; ``root``: where
+        the set sits in the batch): the inputs of phi_bar and of psi, each a list of
+        ``[N_i, ...]`` observation tensors, states first."""
         keys = self.tensor_keys
         n = obs.shape[0]
         phi_in, psi_in = [obs], [obs]
         if self.targets == "latent_model" and first:  # phi_bar(x') for the forward model's loss
-            phi_in.append(self._read(tensordict, keys.next_observation, "the next observations P learns"))
+            phi_in.append(self._read(tensordict, "next_observation", "the next observations P learns", root))
         elif self.targets == "successors":
-            succ = self._read(tensordict, keys.successors, "the next observation of every action, targets='successors'")
+            succ = self._read(tensordict, "successors", "the next observation of every action, targets='successors'", root)
             if succ.shape[:2] != (n, self.num_actions) or succ.shape[2:] != obs.shape[1:]:
                 raise ValueError(
-                    f"{_key_str(keys.successors)} must be [B, num_actions, *observation] = [{n}, {self.num_actions}, "
+                    f"{key_str(keys.successors)} must be [B, num_actions, *observation] = [{n}, {self.num_actions}, "
                     f"{', '.join(map(str, obs.shape[1:]))}], got {tuple(succ.shape)}."
                 )
             phi_in.append(succ.transpose(0, 1).reshape(n * self.num_actions, *obs.shape[1:]))
         elif self.targets == "same_action":
-            phi_in.append(self._read(tensordict, keys.next_observation, "the data's next observations, targets='same_action'"))
+            why = "the data's next observations, targets='same_action'"
+            phi_in.append(self._read(tensordict, "next_observation", why, root))
         elif self.targets == "coupled_walk":
-            walk = self._read(tensordict, keys.walk, "states along a coupled random walk, targets='coupled_walk'")
+            walk = self._read(tensordict, "walk", "states along a coupled random walk, targets='coupled_walk'", root)
             if walk.dim() != obs.dim() + 1 or walk.shape[0] != n or walk.shape[1] < 1 or walk.shape[2:] != obs.shape[1:]:
-                raise ValueError(f"{_key_str(keys.walk)} must be [B, n >= 1, *observation], got {tuple(walk.shape)}.")
+                raise ValueError(f"{key_str(keys.walk)} must be [B, n >= 1, *observation], got {tuple(walk.shape)}.")
             steps = walk.transpose(0, 1)  # [n, B, ...]
             phi_in.append(steps[-1])  # phi_bar(x_n): the bootstrapped tail
             psi_in.append(steps[:-1].reshape(-1, *obs.shape[1:]))  # C along steps 1 .. n-1
@@ -381,11 +514,11 @@ class RecursiveMetricLoss(TransitionLoss):
         return list(out.split([t.shape[0] for t in tensors]))
 
     @torch.no_grad()
-    def _futures(self, sets: list[tuple[TensorDictBase, torch.Tensor]]):
-        """:class:`_Future` of each ``(tensordict, observation)`` set, with one pass of each
-        encoder over everything; also phi_bar(x) and, for ``latent_model``, phi_bar(x') of
+    def _futures(self, sets: list[tuple[TensorDictBase, torch.Tensor, NestedKey]]):
+        """:class:`_Future` of each ``(tensordict, observation, root)`` set, with one pass of
+        each encoder over everything; also phi_bar(x) and, for ``latent_model``, phi_bar(x') of
         the first set (the batch)."""
-        inputs = [self._inputs(td, obs, k == 0) for k, (td, obs) in enumerate(sets)]
+        inputs = [self._inputs(td, obs, k == 0, root) for k, (td, obs, root) in enumerate(sets)]
         phi_in = [t for i in inputs for t in i[0]]
         with self.target_encoder_network_params.to_module(self.encoder_network):
             zbar = iter(self._encode(self.encoder_network, phi_in))
@@ -393,7 +526,7 @@ class RecursiveMetricLoss(TransitionLoss):
         if self.base_encoder is not None:
             psi = iter(self._encode(self.base_encoder, [t for i in inputs for t in i[1]]))
         futures, z_target, z_target_next = [], None, None
-        for k, ((td, obs), (phi_k, psi_k)) in enumerate(zip(sets, inputs)):
+        for k, ((td, obs, _), (phi_k, psi_k)) in enumerate(zip(sets, inputs)):
             n = obs.shape[0]
             zbar_k = [next(zbar) for _ in phi_k]
             psi_k = [next(psi) for _ in psi_k] if psi is not None else [None]
@@ -408,7 +541,7 @@ class RecursiveMetricLoss(TransitionLoss):
                 f.next = zbar_k[1].reshape(self.num_actions, n, -1)
             elif self.targets == "same_action":
                 f.next = zbar_k[1].unsqueeze(0)
-                f.action = self._action(td, n)
+                f.action = self._action(td) if k == 0 else None  # a pair's action is the batch sample's
             else:
                 f.walk_end = zbar_k[1]
                 f.walk_base = psi_k[1].reshape(-1, n, psi_k[1].shape[-1])
@@ -426,29 +559,26 @@ class RecursiveMetricLoss(TransitionLoss):
         mean, std = (t.reshape(self.num_actions, batch, dim) for t in out)
         return mean, std
 
-    def _action(self, tensordict: TensorDictBase, size: int) -> torch.Tensor:
-        action = self._read(tensordict, self.tensor_keys.action, "the action of each transition")
-        if action.shape != (size,) or action.is_floating_point():
-            raise ValueError(
-                f"{_key_str(self.tensor_keys.action)} must hold one int64 action index per transition, "
-                f"shape [{size}], got {tuple(action.shape)} {action.dtype}."
-            )
-        return action.long()
+    def _action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The int64 action indices ``[N]`` of a batch :meth:`_flat_batch` prepared."""
+        return tensordict.get(self.tensor_keys.action)
 
     @torch.no_grad()
     def target_distance(
         self, tensordict: TensorDictBase, z_target: torch.Tensor | None = None, perm: torch.Tensor | None = None
     ) -> torch.Tensor:
         """``d_hat`` of eq. 4 for the batch's pairs (no gradient): ``[B, B]``, or ``[B]`` for
-        the pairs ``(i, perm[i])``. ``z_target`` (phi_bar of the observations) is used by
+        the pairs ``(i, perm[i])``, over the batch flattened to ``B = prod(batch_size)``
+        samples. ``z_target`` (phi_bar of the observations, ``[B, D]``) is used by
         ``targets="latent_model"`` and computed when not given."""
-        obs = self._read(tensordict, self.tensor_keys.observation, "the states")
+        tensordict = self._flat_batch(tensordict)
+        obs = self._read(tensordict, "observation", "the states")
         if z_target is not None and self.targets == "latent_model":
             base = self.base_encoder(obs) if self.base_encoder is not None else None
             nxt, std = self._model_next(z_target)
             future = _Future(base=base, next=nxt, next_std=std)
         else:
-            (future,), _, _ = self._futures([(tensordict, obs)])
+            (future,), _, _ = self._futures([(tensordict, obs, ())])
         return self._target(tensordict, future, future, perm)[0]
 
     # ------------------------------------------------------------------ loss
@@ -469,23 +599,26 @@ class RecursiveMetricLoss(TransitionLoss):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
-        obs = self._read(tensordict, keys.observation, "the states")
+        tensordict = self._flat_batch(tensordict)  # [*B] -> [N]: pairs over all samples
+        obs = self._read(tensordict, "observation", "the states")
         batch = obs.shape[0]
         perm = torch.randperm(batch, device=obs.device) if self.pairs == "permutation" else None
-        sets = [(tensordict, obs)]
+        sets = [(tensordict, obs, ())]
+        root = keys.partners if isinstance(keys.partners, tuple) else (keys.partners,)
         for name in self.partners:
             sub = self._partner(tensordict, name)
-            sets.append((sub, self._read(sub, keys.observation, f"the states of the {name!r} partners")))
+            sets.append((sub, self._read(sub, "observation", f"the states of the {name!r} partners", (*root, name)),
+                         (*root, name)))
         futures, z_target, z_target_next = self._futures(sets)
         with torch.no_grad():
             target, scale = self._target(tensordict, futures[0], futures[0], perm)
 
-        z_all = self.encoder_network(torch.cat([o for _, o in sets], 0))
+        z_all = self.encoder_network(torch.cat([o for _, o, _ in sets], 0))
         z = z_all.split(batch)
         latent = self._pairwise(z[0], z[0], perm)
         mask = None
         if self.targets == "same_action":
-            action = self._action(tensordict, batch)
+            action = self._action(tensordict)
             mask = (action.unsqueeze(-1) == action.unsqueeze(0)) if perm is None else (action == action[perm])
             mask = mask.to(latent.dtype)
         elif self.targets == "coupled_walk" and tensordict.get(keys.walk_action, None) is not None:
@@ -508,7 +641,7 @@ class RecursiveMetricLoss(TransitionLoss):
 
         if self.targets == "latent_model":
             # The forward model learns on target latents; no gradient reaches any encoder.
-            action = self._action(tensordict, batch)
+            action = self._action(tensordict)
             prediction = self.forward_model(z_target, action)
             if self.transition == "deterministic":
                 out["loss_forward"] = F.mse_loss(prediction.float(), z_target_next.float())
