@@ -32,8 +32,12 @@ __all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "rescale_latent", 
 
 
 class QNetwork(nn.Module):
-    """``observation -> Q values [B, num_actions]``: an encoder and a head with one hidden
+    """``observation -> Q values [*B, num_actions]``: an encoder and a head with one hidden
     layer of 256 ReLU units (the released code's DQN head).
+
+    The head's input size is ``latent_dim``, by default the encoder's ``latent_dim``
+    attribute. With several inputs (``make_q_actor(..., in_keys=[...])``) the encoder is called
+    on all of them, in that order.
 
     ``autocast="bf16"`` runs the encoder (nearly all of the compute) under bf16 autocast; the
     head stays in float32 so that close action values are still told apart. ``"auto"``
@@ -41,11 +45,14 @@ class QNetwork(nn.Module):
     (:func:`~torchrl_simmetric.training.resolve_autocast`, once per device type).
     """
 
-    def __init__(self, encoder: nn.Module, num_actions: int, hidden: int = 256, autocast: str | None = None):
+    def __init__(
+        self, encoder: nn.Module, num_actions: int, hidden: int = 256, autocast: str | None = None, *,
+        latent_dim: int | None = None,
+    ):
         super().__init__()
         resolve_autocast(autocast, "cpu")  # an unknown name fails here
         self.encoder = encoder
-        self.head = mlp(encoder.latent_dim, num_actions, hidden)
+        self.head = mlp(encoder.latent_dim if latent_dim is None else int(latent_dim), num_actions, hidden)
         self.autocast = autocast
         self._resolved: dict[str, str] = {}  # "auto" resolved per device type
 
@@ -56,17 +63,70 @@ class QNetwork(nn.Module):
             self._resolved[device.type] = resolve_autocast("auto", device)[0]
         return self._resolved[device.type]
 
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+    def forward(self, observation: torch.Tensor, *others: torch.Tensor) -> torch.Tensor:
         with autocast_context(observation.device, self._autocast_for(observation.device)):
-            latent = self.encoder(observation)
+            latent = self.encoder(observation, *others)
         return self.head(latent.float())
 
 
-def make_q_actor(env: EnvBase, encoder: nn.Module, hidden: int = 256, autocast: str | None = None) -> QValueActor:
-    """A TorchRL :class:`~torchrl.modules.QValueActor` (greedy action, action values)."""
+def make_q_actor(
+    env: EnvBase, encoder: nn.Module, hidden: int = 256, autocast: str | None = None, *, in_keys=None
+) -> QValueActor:
+    """A TorchRL :class:`~torchrl.modules.QValueActor` (greedy action, action values) on
+    ``encoder``, for any TorchRL env with one discrete action.
+
+    The number of actions and the action encoding come from the env's action spec
+    (``env.action_spec_unbatched``): a ``Categorical`` spec gives int64 index actions (this
+    project's envs), a ``OneHot`` spec one-hot actions (a ``GymEnv``'s default), so the actor's
+    ``spec`` is the env's and its actions can be stepped as they are. The action is written
+    under ``env.action_key``.
+
+    Args:
+        env: a TorchRL env (``EnvBase``) with a ``Categorical`` or ``OneHot`` action spec.
+        encoder: ``observation [*B, ...] -> latent [*B, D]``; ``D`` is its ``latent_dim``
+            attribute, or, without one, found by calling it once on the zero observation of
+            ``env.observation_spec``.
+        hidden: width of the Q head's hidden layer.
+        autocast: the encoder's precision (see :class:`QNetwork`).
+
+    Keyword Args:
+        in_keys: the observation entries the encoder reads (default ``["observation"]``);
+            with several, the encoder is called on all of them, in that order.
+
+    Examples:
+        >>> from torchrl.envs import GymEnv
+        >>> from torchrl_simmetric.modules import MLPEncoder
+        >>> env = GymEnv("CartPole-v1")
+        >>> actor = make_q_actor(env, MLPEncoder(4))
+        >>> env.action_spec.is_in(actor(env.reset())["action"])
+        True
+    """
+    from torchrl.data import Binary, Categorical, MultiCategorical, MultiOneHot, OneHot
+
+    in_keys = ["observation"] if in_keys is None else list(in_keys)
+    if not in_keys:
+        raise ValueError("in_keys must name at least one observation entry, e.g. ['observation'].")
+    spec = env.action_spec_unbatched
+    if isinstance(spec, (MultiCategorical, MultiOneHot, Binary)) or not isinstance(spec, (Categorical, OneHot)):
+        raise ValueError(
+            f"make_q_actor needs an env with one discrete action (a Categorical or OneHot action spec), got a "
+            f"{type(spec).__name__} of shape {list(spec.shape)}: discretise a continuous action with "
+            "torchrl.envs.transforms.ActionDiscretizer, or combine several sub-actions into one joint action."
+        )
+    latent_dim = getattr(encoder, "latent_dim", None)
+    if latent_dim is None:  # probe the encoder once on the spec's zero observation
+        observation_spec = env.observation_spec_unbatched
+        missing = [key for key in in_keys if key not in observation_spec.keys(True)]
+        if missing:
+            raise KeyError(f"the env's observation spec has no {missing}: pass in_keys= its observation entries.")
+        training = encoder.training
+        encoder.eval()
+        with torch.no_grad():
+            latent_dim = int(encoder(*(observation_spec[key].zero().unsqueeze(0) for key in in_keys)).shape[-1])
+        encoder.train(training)
     return QValueActor(
-        QNetwork(encoder, env.NUM_ACTIONS, hidden, autocast=autocast), in_keys=["observation"],
-        spec=env.action_spec_unbatched,
+        QNetwork(encoder, int(spec.space.n), hidden, autocast=autocast, latent_dim=latent_dim), in_keys=in_keys,
+        spec=spec, action_key=env.action_key,
     )
 
 
