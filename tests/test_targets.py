@@ -151,10 +151,12 @@ def test_same_action_mask_keeps_only_pairs_with_equal_actions():
     assert "loss_forward" not in out.keys()
 
 
+@pytest.mark.parametrize("rows", [None, 5])
 @pytest.mark.parametrize("targets", ["latent_model", "successors", "coupled_walk"])
-def test_partner_pairs_keep_their_exact_targets(targets):
+def test_partner_pairs_keep_their_exact_targets(targets, rows):
     """loss_<name>_pairs trains each (x_i, partner_i) towards the target eq. 2 gives that pair,
-    with the batch's C divisor; and its gradient reaches phi only."""
+    with the batch's C divisor (over all samples, also when only the first ``partner_rows``
+    samples' partners are trained); and its gradient reaches phi only."""
     from torchrl_simmetric.modules import ForwardModel
 
     T, psi = tabular(seed=5)
@@ -162,7 +164,7 @@ def test_partner_pairs_keep_their_exact_targets(targets):
     phi = nn.Linear(S, 4, bias=False)
     model = ForwardModel(4, A, hidden=8) if targets == "latent_model" else None
     loss = RecursiveMetricLoss(phi, model, base_encoder=psi, num_actions=A, gamma=0.75, targets=targets,
-                               base_scale="batch_mean", partners={"near": 3.0})
+                               base_scale="batch_mean", partners={"near": 3.0}, partner_rows=rows)
     walk = torch.tensor([1, 2, 0])
     td = tabular_batch(T, walk)
     partner_states = (torch.arange(len(td)) * 5 + 1) % S
@@ -187,6 +189,9 @@ def test_partner_pairs_keep_their_exact_targets(targets):
             expected = expected + 0.25 * 0.75**t * (psi(wx[:, t - 1]) - psi(wp[:, t - 1])).abs().sum(-1) / scale
         expected = expected + 0.75**3 * (phi(wx[:, 2]) - phi(wp[:, 2])).abs().sum(-1)
     latent = (phi(x) - phi(p)).abs().sum(-1)
+    if rows is not None:
+        assert rows < len(x)
+        expected, latent = expected[:rows], latent[:rows]
     assert torch.allclose(out["near_target_distance"], expected.mean(), atol=1e-5)
     assert torch.allclose(out["loss_near_pairs"], 3.0 * (latent - expected).pow(2).mean(), atol=1e-5)
     loss.zero_grad()
@@ -218,6 +223,7 @@ def test_bad_target_options_and_missing_keys_are_refused():
         ({"targets": "coupled_walk", "action_reduction": "max"}, "action_reduction='mean' only"),
         ({"targets": "successors", "transition": "gaussian"}, "use targets='latent_model'"),
         ({"targets": "successors", "partners": {"a b": 1.0}}, "partners must map names"),
+        ({"targets": "successors", "partners": {"a": 1.0}, "partner_rows": 0}, "partner_rows must be"),
         ({"targets": "successors", "distance_loss": "huber"}, "distance_loss must be one of"),
     ]:
         model = kwargs.pop("forward_model", None)

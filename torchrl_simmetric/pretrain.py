@@ -162,6 +162,7 @@ def multi_step_stage(cfg: DictConfig, phi: CoordConvEncoder, psi: nn.Module, num
         targets=ms.targets, action_reduction=ms.action_reduction, pairs=ms.pairs,
         distance_loss=ms.distance_loss, relative_floor=float(ms.relative_floor), transition=ms.transition,
         base_scale=ms.base_scale, partners=_partners(ms),
+        partner_rows=ms.get("partner_rows"),
     )
     optimizers = {"encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr))}
     hooks = []

@@ -103,6 +103,16 @@ class _Future:
     walk_end: torch.Tensor | None = None  # [N, D]: phi_bar at walk step n
     action: torch.Tensor | None = None  # [N]: same_action
 
+    def head(self, rows: int) -> "_Future":
+        """The same for the first ``rows`` states only."""
+        def cut(t, dim):
+            return None if t is None else t.narrow(dim, 0, rows)
+
+        return _Future(
+            base=cut(self.base, 0), next=cut(self.next, 1), next_std=cut(self.next_std, 1),
+            walk_base=cut(self.walk_base, 1), walk_end=cut(self.walk_end, 0), action=cut(self.action, 0),
+        )
+
 
 class RecursiveMetricLoss(TransitionLoss):
     """Learn an encoder phi whose latent l1 distances follow a recursive state similarity
@@ -210,6 +220,11 @@ class RecursiveMetricLoss(TransitionLoss):
             batch's pairs, a scale-free target that keeps the metric's magnitude near 1
             whatever psi's scale (partner pairs use the same divisor).
         partners: ``{name: weight}`` of the extra pair terms (above).
+        partner_rows: train the pair terms on the partners of the first ``partner_rows``
+            samples only (``None``: all of them). The samples of a replay-buffer batch are
+            drawn at random, so these are a random subset; each partner costs one more
+            encoder pass with gradient and, for ``successors`` / ``coupled_walk``, its own
+            successors or walk under the target encoder, so fewer rows make a step cheaper.
         action_spec: the env's action spec (TorchRL ``Categorical`` or ``OneHot``, or a
             ``Composite`` holding ``"action"``); optional, see Actions above.
         save_base_encoder: put psi's weights in ``state_dict()`` (under ``base_encoder.``,
@@ -272,6 +287,7 @@ class RecursiveMetricLoss(TransitionLoss):
         transition: str = "deterministic",
         base_scale: str = "none",
         partners: Mapping[str, float] | None = None,
+        partner_rows: int | None = None,
         action_spec: TensorSpec | None = None,
         save_base_encoder: bool = False,
     ):
@@ -314,6 +330,9 @@ class RecursiveMetricLoss(TransitionLoss):
                 raise ValueError(
                     f"partners must map names (identifiers) to weights >= 0, got {name!r}: {weight!r}."
                 )
+        if partner_rows is not None and (isinstance(partner_rows, bool) or int(partner_rows) != partner_rows
+                                         or partner_rows < 1):
+            raise ValueError(f"partner_rows must be a positive int or None (all samples), got {partner_rows!r}.")
         if targets == "latent_model" and forward_model is None:
             raise ValueError("targets='latent_model' needs a forward_model (the latent P of eq. 4).")
         if targets != "latent_model" and forward_model is not None:
@@ -350,6 +369,7 @@ class RecursiveMetricLoss(TransitionLoss):
         self.transition = transition
         self.base_scale = base_scale
         self.partners = {name: float(weight) for name, weight in partners.items()}
+        self.partner_rows = None if partner_rows is None else int(partner_rows)
         self._out_keys = None
 
     @property
@@ -605,8 +625,10 @@ class RecursiveMetricLoss(TransitionLoss):
         perm = torch.randperm(batch, device=obs.device) if self.pairs == "permutation" else None
         sets = [(tensordict, obs, ())]
         root = keys.partners if isinstance(keys.partners, tuple) else (keys.partners,)
+        rows = batch if self.partner_rows is None else min(batch, self.partner_rows)
         for name in self.partners:
             sub = self._partner(tensordict, name)
+            sub = sub if rows == batch else sub[:rows]
             sets.append((sub, self._read(sub, "observation", f"the states of the {name!r} partners", (*root, name)),
                          (*root, name)))
         futures, z_target, z_target_next = self._futures(sets)
@@ -614,7 +636,7 @@ class RecursiveMetricLoss(TransitionLoss):
             target, scale = self._target(tensordict, futures[0], futures[0], perm)
 
         z_all = self.encoder_network(torch.cat([o for _, o, _ in sets], 0))
-        z = z_all.split(batch)
+        z = z_all.split([batch] + [rows] * len(self.partners))
         latent = self._pairwise(z[0], z[0], perm)
         mask = None
         if self.targets == "same_action":
@@ -630,11 +652,12 @@ class RecursiveMetricLoss(TransitionLoss):
             "target_distance": target.mean().detach(),
             "latent_distance": latent.mean().detach(),
         }
-        rows = torch.arange(batch, device=obs.device)
+        pairing = torch.arange(rows, device=obs.device)
+        own = futures[0] if rows == batch else futures[0].head(rows)
         for k, (name, weight) in enumerate(self.partners.items(), start=1):
             with torch.no_grad():
-                pair_target, _ = self._target(None, futures[0], futures[k], rows, scale)
-            pair_latent = self._pairwise(z[0], z[k], rows)
+                pair_target, _ = self._target(None, own, futures[k], pairing, scale)
+            pair_latent = self._pairwise(z[0][:rows], z[k], pairing)
             out[f"loss_{name}_pairs"] = weight * self._error(pair_latent, pair_target)
             out[f"{name}_target_distance"] = pair_target.mean().detach()
             out[f"{name}_latent_distance"] = pair_latent.mean().detach()
