@@ -6,6 +6,7 @@ defaults:
   - _self_
   - env: nav2d
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
+  - objective: paper    # phi's objective: paper | fidelity (configs/objective/; Nav2D only)
   - preset: default
   - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
@@ -39,8 +40,9 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
                             # stored actions) | coupled_walk (n-step sample along a shared random walk)
   walk_steps: 4             # coupled_walk: steps of the walk (the bootstrapped tail weighs gamma^n)
   walk_groups: 1            # coupled_walk: random action sequences per batch (pairs within one only)
-  init: fresh               # fresh: a new encoder (the paper) | psi: psi's weights, scaled to mean distance 1 |
-                            # small: a new encoder scaled to mean distance 0.01 (of the target's ~1)
+  init: fresh               # fresh: a new encoder (the paper; encoder.init) | torch: a new encoder with PyTorch's
+                            # default init (latents ~1e-3: phi starts near 0) | psi: psi's weights, scaled to
+                            # mean distance 1 | small: a new encoder scaled to mean distance 0.01
   reset_model_every: null   # latent_model: re-initialise P every N steps (null: never, the paper)
   partners:                 # extra pair terms, each with its weight (0: off, the paper), e.g.
     obstacle: 0.0           # multi_step.partners.obstacle=10: the state vs. the same state with one

@@ -104,7 +104,7 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
         ("multi_step.tau=1.5", "multi_step.tau must lie in"),
         ("autocast=bfloat16", "autocast must be one of auto, bf16"),
         ("multi_step.targets=model", "multi_step.targets must be one of"),
-        ("multi_step.init=copy", "multi_step.init must be fresh, psi or small"),
+        ("multi_step.init=copy", "multi_step.init must be one of fresh, torch, psi, small"),
     ]:
         with pytest.raises(ValueError, match=match):
             run_pretraining(config(override, f"out_dir={out}"))
@@ -157,6 +157,7 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
     ["multi_step.targets=coupled_walk", "multi_step.walk_steps=2", "multi_step.partners.obstacle=1",
      "multi_step.init=small"],
     ["multi_step.targets=same_action", "multi_step.init=psi"],
+    ["objective=fidelity"],
 ])
 def test_target_modes_train_from_the_dataset(tmp_path, dataset, overrides):
     """Each target mode runs from the recipe's config on a real dataset: the batches carry what

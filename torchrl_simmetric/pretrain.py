@@ -75,8 +75,9 @@ def load_encoder(
     return encoder.to(device).eval()
 
 
-def build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
-    """The CoordConv encoder of an ``encoder`` config group for ``observation_shape``."""
+def build_encoder(observation_shape, cfg: DictConfig, *, init: str | None = None) -> CoordConvEncoder:
+    """The CoordConv encoder of an ``encoder`` config group for ``observation_shape``
+    (``init`` overrides the group's fresh-weight scheme)."""
     return CoordConvEncoder(
         observation_shape,
         latent_dim=int(cfg.latent_dim),
@@ -84,7 +85,7 @@ def build_encoder(observation_shape, cfg: DictConfig) -> CoordConvEncoder:
         kernel_sizes=list(cfg.kernel_sizes),
         pool_after=list(cfg.pool_after),
         coordinates=str(cfg.get("coordinates", "absolute")),
-        init=str(cfg.get("init", "kaiming")),
+        init=init or str(cfg.get("init", "kaiming")),
     )
 
 
@@ -190,6 +191,9 @@ def init_from_base(phi: CoordConvEncoder, psi: CoordConvEncoder, observation: to
     return scale_to_mean_distance(phi, observation, 1.0)
 
 
+#: multi_step.init: how phi starts (see configs/pretrain.yaml).
+PHI_INITS = ("fresh", "torch", "psi", "small")
+
 #: multi_step.init=small: phi's fresh mean l1 distance, in units of the target's mean (~1).
 SMALL_START = 0.01
 
@@ -229,8 +233,8 @@ def _check_settings(cfg: DictConfig) -> None:
         raise ValueError(f"multi_step.gamma must lie in (0, 1), got {ms.gamma} (the paper uses 0.75).")
     if not 0.0 < float(ms.tau) <= 1.0:
         raise ValueError(f"multi_step.tau must lie in (0, 1], got {ms.tau} (the paper uses 0.005).")
-    if ms.get("init", "fresh") not in ("fresh", "psi", "small"):
-        raise ValueError(f"multi_step.init must be fresh, psi or small, got {ms.init!r}.")
+    if ms.get("init", "fresh") not in PHI_INITS:
+        raise ValueError(f"multi_step.init must be one of {', '.join(PHI_INITS)}, got {ms.init!r}.")
     if ms.targets not in TARGETS:  # the loss checks it too, but only after psi has trained
         raise ValueError(f"multi_step.targets must be one of {list(TARGETS)}, got {ms.targets!r}.")
     for name in ("single_step", "multi_step"):
@@ -296,7 +300,8 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
 
     # 3. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
     psi.eval().requires_grad_(False)
-    phi = build_encoder(observation_shape, cfg.encoder).to(device)
+    phi = build_encoder(observation_shape, cfg.encoder, init="torch" if cfg.multi_step.init == "torch" else None)
+    phi = phi.to(device)
     extras = multi_step_data(cfg)  # the paper's targets need nothing beyond psi's batches
     needs_more = extras["successors"] or extras["walk_steps"] or extras["partners"]
     rb_phi = load_dataset(dataset_dir, batch_size=int(cfg.batch_size), device=device, **extras) if needs_more else rb

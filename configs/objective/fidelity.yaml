@@ -1,0 +1,16 @@
+# @package _global_
+# phi's objective chosen by the fidelity measurements (issue 12; README "Fidelity"), Nav2D only:
+# exact successor observations instead of P (eq. 2 without a model), one-obstacle and one-move
+# pairs as loss terms of their own (weight 10 each, on 32 samples' partners per batch), a
+# 10x faster learner and target, and a phi that starts near 0 (PyTorch's default init: its
+# latents vary ~1e-3), so that it grows only the distances the targets ask for.
+#   python recipes/pretrain.py objective=fidelity
+multi_step:
+  targets: successors       # deviation: paper latent_model
+  lr: 1e-3                  # deviation: paper 1e-4
+  tau: 0.05                 # deviation: paper 0.005
+  init: torch               # deviation: paper a fresh encoder (whatever its init)
+  partners:
+    obstacle: 10.0          # deviation: paper none
+    move: 10.0              # deviation: paper none
+  partner_rows: 32          # pair terms on 32 of the 128 samples (a step ~3x cheaper than all)
