@@ -98,7 +98,7 @@ def make_q_actor(
         >>> from torchrl_simmetric.modules import MLPEncoder
         >>> env = GymEnv("CartPole-v1")
         >>> actor = make_q_actor(env, MLPEncoder(4))
-        >>> env.action_spec.is_in(actor(env.reset())["action"])
+        >>> bool(env.action_spec.is_in(actor(env.reset())["action"]))  # one-hot, as a GymEnv's spec
         True
     """
     from torchrl.data import Binary, Categorical, MultiCategorical, MultiOneHot, OneHot
@@ -136,23 +136,23 @@ def rescale_latent(encoder: nn.Module, observation: torch.Tensor, target_std: fl
     across ``observation`` (a batch) with a mean per-dimension standard deviation of
     ``target_std``; returns the factor.
 
-    The last convolution's weight and bias are multiplied by the factor. ReLU and max pooling
-    commute with a positive scale, so the latent is exactly ``factor * encoder(x)``: distances
+    The encoder's ``scale_output_`` multiplies its last layer's weight and bias by the factor
+    (for the CoordConv encoder ReLU and max pooling commute with a positive scale), so the latent is exactly ``factor * encoder(x)``: distances
     between latents keep their ratios (a metric encoder stays the same metric, up to scale),
     only their size changes. A pretrained encoder whose latents barely vary (phi trained with
     ``base_scale=batch_mean`` has mean pairwise distances ~0.5 summed over 196 dimensions)
     otherwise hands the fresh Q head inputs that look constant.
     """
-    convs = [m for m in encoder.modules() if isinstance(m, nn.Conv2d)]
-    if not convs:
-        raise ValueError("rescale_latent needs an encoder with a Conv2d layer (a CoordConvEncoder).")
+    if not hasattr(encoder, "scale_output_"):
+        raise ValueError(
+            "rescale_latent needs an encoder with an exact scale_output_ (CoordConvEncoder, MLPEncoder), got "
+            f"{type(encoder).__name__}."
+        )
     spread = latent_spread(encoder, observation)
     if not spread > 0:
         raise ValueError("the encoder's latents do not vary over these observations: nothing to rescale.")
     factor = float(target_std) / spread
-    convs[-1].weight.mul_(factor)
-    if convs[-1].bias is not None:
-        convs[-1].bias.mul_(factor)
+    encoder.scale_output_(factor)
     return factor
 
 
