@@ -4,6 +4,7 @@
 
 The collection runs in a fresh child process so that its peak resident memory is its own.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,7 +37,9 @@ def main() -> None:
         start = time.perf_counter()
         proc = subprocess.run(
             [sys.executable, "-c", CHILD, str(out), str(args.num_transitions)],
-            capture_output=True, text=True, check=True,
+            capture_output=True,
+            text=True,
+            check=True,
         )
         process_wall = time.perf_counter() - start
         result = json.loads(proc.stdout.strip().splitlines()[-1])

@@ -13,6 +13,7 @@ the greedy evaluation the loop runs at its end. With
 several envs the collector takes ``--steps-per-batch`` steps per batch (the ``cpu`` preset's
 4 envs x 4 steps); one env steps once per batch, as in the paper.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,9 +45,17 @@ def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None, device=
     timings: dict = {}
     warmup = 256
     out = train_dqn_her(
-        encoder, env_kwargs=env_kwargs, total_steps=args.steps + warmup, num_envs=num_envs,
-        steps_per_batch=1 if num_envs == 1 else args.steps_per_batch, warmup_steps=warmup,
-        eval_every=10**9, eval_episodes=1, autocast=autocast, timings=timings, device=device,
+        encoder,
+        env_kwargs=env_kwargs,
+        total_steps=args.steps + warmup,
+        num_envs=num_envs,
+        steps_per_batch=1 if num_envs == 1 else args.steps_per_batch,
+        warmup_steps=warmup,
+        eval_every=10**9,
+        eval_episodes=1,
+        autocast=autocast,
+        timings=timings,
+        device=device,
     )
     # Only the steps with updates count: the warm-up steps before them only collect.
     warm = timings.pop("warmup")
@@ -67,10 +76,15 @@ def main() -> None:
     args = parser.parse_args()
     used, reason = resolve_autocast("auto", torch.device("cpu"))
     print(f"autocast=auto (the recipe's default) would use {used} on this machine: {reason}")
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.steps} steps after warm-up, "
-          "1 update per env step")
-    header = (f"{'problem':>14} {'envs':>4} {'autocast':>8} {'steps/s':>8} {'outside net':>11}  "
-              + " ".join(f"{p:>13}" for p in PARTS) + f" {'rest':>7}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.steps} steps after warm-up, "
+        "1 update per env step"
+    )
+    header = (
+        f"{'problem':>14} {'envs':>4} {'autocast':>8} {'steps/s':>8} {'outside net':>11}  "
+        + " ".join(f"{p:>13}" for p in PARTS)
+        + f" {'rest':>7}"
+    )
     print(header)
     for name in args.problem:
         env_kwargs = problem(name)
@@ -87,12 +101,15 @@ def main() -> None:
                 print(
                     f"{label:>14} {num_envs:>4} {autocast or 'fp32':>8} {t['env_steps'] / t['total']:>8.1f} "
                     f"{100 * (1 - network / t['total']):>10.1f}%  "
-                    + " ".join(f"{f'{ms[p]:.2f}/{outside[p]:.2f}':>13}" for p in PARTS) + f" {rest:>7.2f}",
+                    + " ".join(f"{f'{ms[p]:.2f}/{outside[p]:.2f}':>13}" for p in PARTS)
+                    + f" {rest:>7.2f}",
                     flush=True,
                 )
-    print("(problem: preset, grid/obstacles; steps after the warm-up only, each with one update; per part: "
-          "ms per env step, total/outside the Q-network's passes; 'rest': the loop's own time (the final greedy "
-          "evaluation is left out); 'outside net' = 1 - (Q-network forward + backward) / total)")
+    print(
+        "(problem: preset, grid/obstacles; steps after the warm-up only, each with one update; per part: "
+        "ms per env step, total/outside the Q-network's passes; 'rest': the loop's own time (the final greedy "
+        "evaluation is left out); 'outside net' = 1 - (Q-network forward + backward) / total)"
+    )
 
 
 if __name__ == "__main__":

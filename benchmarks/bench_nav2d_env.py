@@ -6,6 +6,7 @@ Both run random actions with automatic resets (episodes end at the goal or after
 in the same process, one after the other. The torch env is driven through TorchRL's public
 ``step_and_maybe_reset`` (what collectors call), so TorchRL's own per-step work is included.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -101,6 +102,7 @@ def bench_torch(batch: int, steps: int, device: str) -> dict[str, float]:
             out = fn(*args, **kwargs)
             spent[name] += time.perf_counter() - start
             return out
+
         return run
 
     env._step, env._reset = timed("_step", env._step), timed("_reset", env._reset)
@@ -124,7 +126,12 @@ def bench_torch(batch: int, steps: int, device: str) -> dict[str, float]:
     elapsed = time.perf_counter() - start
     per_step = {name: 1e6 * value / steps for name, value in spent.items()}
     per_step["torchrl"] = 1e6 * elapsed / steps - per_step["_step"] - per_step["_reset"]
-    return {"rate": batch * steps / elapsed, "resets": episodes / elapsed, "us_per_step": 1e6 * elapsed / steps, **per_step}
+    return {
+        "rate": batch * steps / elapsed,
+        "resets": episodes / elapsed,
+        "us_per_step": 1e6 * elapsed / steps,
+        **per_step,
+    }
 
 
 def main() -> None:
@@ -140,11 +147,15 @@ def main() -> None:
     print(f"numpy single env        : {numpy_rate:12,.0f} env steps/s")
     print(f"Nav2DEnv batch {args.batch:<8d}: {res['rate']:12,.0f} env steps/s ({res['resets']:,.0f} resets/s)")
     print(f"speed-up                : {res['rate'] / numpy_rate:12.1f} x")
-    print(f"one batched step        : {res['us_per_step']:8.0f} us = env _step {res['_step']:.0f} + env _reset "
-          f"{res['_reset']:.0f} + TorchRL around them {res['torchrl']:.0f}")
+    print(
+        f"one batched step        : {res['us_per_step']:8.0f} us = env _step {res['_step']:.0f} + env _reset "
+        f"{res['_reset']:.0f} + TorchRL around them {res['torchrl']:.0f}"
+    )
     print(f"  of which new worlds    : {res['draw']:8.0f} us (layout draws + BFS path checks, in chunks)")
-    print(f"  of which _output       : {res['_output']:8.0f} us (the fresh observation tensors: one per step, a second"
-          " for the root whenever a world resets)")
+    print(
+        f"  of which _output       : {res['_output']:8.0f} us (the fresh observation tensors: one per step, a second"
+        " for the root whenever a world resets)"
+    )
 
 
 if __name__ == "__main__":

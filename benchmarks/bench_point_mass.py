@@ -12,6 +12,7 @@
 
     python benchmarks/bench_point_mass.py [--batch 64] [--steps 300] [--collect 200000] [--collect-envs 256]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -100,10 +101,15 @@ def main() -> None:
     args = parser.parse_args()
     env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
     env.reset()
-    print(f"torch {torch.__version__}, mujoco {mujoco.__version__}, {torch.get_num_threads()} threads, "
-          f"batch {args.batch}, {env.grid_size}x{env.grid_size} arena, {env.image_size}px, "
-          f"frame_stack {env.frame_stack}, frame_skip {env.frame_skip}")
-    print(f"bare MuJoCo loop (mj_step x{env.frame_skip} per env step) : {bare_mujoco(env, args.steps):>10,.0f} env steps/s")
+    print(
+        f"torch {torch.__version__}, mujoco {mujoco.__version__}, {torch.get_num_threads()} threads, "
+        f"batch {args.batch}, {env.grid_size}x{env.grid_size} arena, {env.image_size}px, "
+        f"frame_stack {env.frame_stack}, frame_skip {env.frame_skip}"
+    )
+    print(
+        f"bare MuJoCo loop (mj_step x{env.frame_skip} per env step) : "
+        f"{bare_mujoco(env, args.steps):>10,.0f} env steps/s"
+    )
     # Alternating rounds, medians: the machine's speed drifts between runs.
     ours, yardstick = [], []
     for _ in range(5):
@@ -111,23 +117,38 @@ def main() -> None:
         yardstick.append(grid_sample_crop(env, args.steps // 10 or 1))
     ours, yardstick = sorted(ours)[2], sorted(yardstick)[2]
     print(f"torch rasteriser (median of 5 rounds)         : {ours:>10,.0f} frames/s  (target >= 30,000)")
-    print(f"grid_sample crop of the occupancy, same rounds: {yardstick:>10,.0f} frames/s  "
-          f"(rasteriser / crop: {ours / yardstick:.2f})")
+    print(
+        f"grid_sample crop of the occupancy, same rounds: {yardstick:>10,.0f} frames/s  "
+        f"(rasteriser / crop: {ours / yardstick:.2f})"
+    )
     env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
-    print(f"env, physics + rendering + resets             : {env_steps(env, args.steps):>10,.0f} env steps/s  (target >= 10,000)")
+    print(
+        f"env, physics + rendering + resets             : {env_steps(env, args.steps):>10,.0f} env steps/s  "
+        "(target >= 10,000)"
+    )
     if args.collect:
         with tempfile.TemporaryDirectory() as tmp:
             started = time.perf_counter()
             out = collect_dataset(
-                f"{tmp}/pm", env_name="point_mass", num_transitions=args.collect, epsilon=0.2,
-                num_envs=args.collect_envs, frames_per_batch=args.collect_envs * 32, progress=False,
+                f"{tmp}/pm",
+                env_name="point_mass",
+                num_transitions=args.collect,
+                epsilon=0.2,
+                num_envs=args.collect_envs,
+                frames_per_batch=args.collect_envs * 32,
+                progress=False,
             )
             seconds = time.perf_counter() - started
             meta = load_dataset_meta(out)
         rate = args.collect / seconds
-        print(f"collection ({args.collect_envs} envs, eps 0.2)                : {rate:>10,.0f} transitions/s "
-              f"-> 1,000,000 in {1e6 / rate / 60:.1f} min (target <= 5)")
-        print(f"bytes per stored transition                   : {meta['bytes_on_disk'] / args.collect:>10.1f}  (target <= 64)")
+        print(
+            f"collection ({args.collect_envs} envs, eps 0.2)                : {rate:>10,.0f} transitions/s "
+            f"-> 1,000,000 in {1e6 / rate / 60:.1f} min (target <= 5)"
+        )
+        print(
+            f"bytes per stored transition                   : {meta['bytes_on_disk'] / args.collect:>10.1f}  "
+            "(target <= 64)"
+        )
 
 
 if __name__ == "__main__":

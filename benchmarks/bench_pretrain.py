@@ -13,6 +13,7 @@ on x and x', psi on x, the forward model for every action, phi on x, the forward
 taken actions, and the backward of the two squared errors. The overhead is
 ``1 - bare / library`` (target: below 25 %).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,14 @@ def library_round(stage, steps: int, autocast: str | None, path: Path) -> float:
     window starts and written after it ends)."""
     stage.total_steps += steps
     out = train_stage(
-        stage, device=torch.device("cpu"), checkpoint_path=path, log_every=steps, checkpoint_every=steps,
-        autocast=autocast, progress=False, resume=path.exists(),
+        stage,
+        device=torch.device("cpu"),
+        checkpoint_path=path,
+        log_every=steps,
+        checkpoint_every=steps,
+        autocast=autocast,
+        progress=False,
+        resume=path.exists(),
     )
     return out["steps_per_s"]
 
@@ -75,6 +82,7 @@ def bare_single_step(stage, batch, autocast: str | None):
             z, z_next = loss.encoder_network(torch.cat((obs, nxt), 0)).chunk(2, 0)
             logits = loss.inverse_model(z, z_next)
         F.cross_entropy(logits.float(), action).backward()
+
     return step
 
 
@@ -100,6 +108,7 @@ def bare_multi_step(stage, batch, autocast: str | None, gamma: float):
             z = phi(obs).float()
             pred = model(z_t, action)
         (F.mse_loss(torch.cdist(z, z, p=1), target) + F.mse_loss(pred.float(), z_t_next.float())).backward()
+
     return step
 
 
@@ -111,11 +120,15 @@ def main() -> None:
     parser.add_argument("--transitions", type=int, default=20_000, help="size of the dataset collected for the run")
     args = parser.parse_args()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        cfg = compose("pretrain", overrides=[f"env={args.env}", f"num_transitions={args.transitions}", "progress=false"])
+        cfg = compose(
+            "pretrain", overrides=[f"env={args.env}", f"num_transitions={args.transitions}", "progress=false"]
+        )
     used, reason = resolve_autocast("auto", torch.device("cpu"))
     print(f"autocast=auto (the recipe's default) would use {used} on this machine: {reason}")
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {args.env}, batch {cfg.batch_size}, "
-          f"median of {args.rounds} alternating rounds of {args.steps} steps")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {args.env}, batch {cfg.batch_size}, "
+        f"median of {args.rounds} alternating rounds of {args.steps} steps"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         collect_from_config(cfg, tmp / "data", overwrite=True, device=torch.device("cpu"))
@@ -137,8 +150,11 @@ def main() -> None:
                     stage = multi_step_stage(cfg, build_encoder(shape, cfg.encoder), psi, num_actions, rb.sample)
                     bare = bare_multi_step(stage, batch, autocast, float(cfg.multi_step.gamma))
                 rate, bare_rate = compare(stage, bare, args.steps, args.rounds, autocast, tmp / f"{name}_{autocast}.pt")
-                print(f"{name:>11} {autocast or 'fp32':>8} {rate:>8.2f} steps/s {bare_rate:>10.2f} steps/s "
-                      f"{100 * (1 - rate / bare_rate):>8.1f}%", flush=True)
+                print(
+                    f"{name:>11} {autocast or 'fp32':>8} {rate:>8.2f} steps/s {bare_rate:>10.2f} steps/s "
+                    f"{100 * (1 - rate / bare_rate):>8.1f}%",
+                    flush=True,
+                )
     print("(overhead = 1 - library steps/s / bare steps/s; target < 25 %)")
 
 

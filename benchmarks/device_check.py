@@ -16,6 +16,7 @@ Checks, each reported as ok / FAILED with its time (the script exits 1 if any fa
 
 On this 2-core CPU with ``--device cpu`` it takes about a minute.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -67,26 +68,60 @@ def env_rate(env, steps: int) -> float:
 TINY = {
     "nav2d": (
         ["env.grid_size=8", "env.num_obstacles=3", "env.min_goal_dist=4", "env.max_steps=20"],
-        ["num_transitions=3000", "num_envs=32", "single_step.steps=20", "multi_step.steps=20",
-         "batch_size=32", "analysis.num_states=2", "analysis.tsne_states=40"],
+        [
+            "num_transitions=3000",
+            "num_envs=32",
+            "single_step.steps=20",
+            "multi_step.steps=20",
+            "batch_size=32",
+            "analysis.num_states=2",
+            "analysis.tsne_states=40",
+        ],
         ["total_steps=300", "warmup_steps=64", "eval.every=150", "eval.episodes=8"],
     ),
     "point_mass": (
-        ["env.grid_size=6", "env.num_obstacles=3", "env.min_goal_dist=3", "env.max_steps=30",
-         "env.image_size=32", "env.view_size=4.0"],
-        ["num_transitions=2000", "num_envs=16", "frames_per_batch=256", "single_step.steps=10",
-         "multi_step.steps=10", "batch_size=16", "analysis.num_states=2"],
-        ["total_steps=96", "warmup_steps=24", "eval.every=48", "eval.episodes=2", "collector.num_envs=2",
-         "collector.steps_per_batch=4"],
+        [
+            "env.grid_size=6",
+            "env.num_obstacles=3",
+            "env.min_goal_dist=3",
+            "env.max_steps=30",
+            "env.image_size=32",
+            "env.view_size=4.0",
+        ],
+        [
+            "num_transitions=2000",
+            "num_envs=16",
+            "frames_per_batch=256",
+            "single_step.steps=10",
+            "multi_step.steps=10",
+            "batch_size=16",
+            "analysis.num_states=2",
+        ],
+        [
+            "total_steps=96",
+            "warmup_steps=24",
+            "eval.every=48",
+            "eval.episodes=2",
+            "collector.num_envs=2",
+            "collector.steps_per_batch=4",
+        ],
     ),
 }
 
 
 def reproduce(env_name: str, dev: torch.device, out: Path, env_overrides, pretrain, dqn) -> str:
     cmd = [
-        sys.executable, str(ROOT / "recipes" / "reproduce.py"), f"env={env_name}", f"device={dev}",
-        f"out_dir={out}", "seeds=[0]", "n_jobs=1", "progress=false", *env_overrides,
-        list_override("pretrain_overrides", pretrain), list_override("dqn_overrides", dqn),
+        sys.executable,
+        str(ROOT / "recipes" / "reproduce.py"),
+        f"env={env_name}",
+        f"device={dev}",
+        f"out_dir={out}",
+        "seeds=[0]",
+        "n_jobs=1",
+        "progress=false",
+        *env_overrides,
+        list_override("pretrain_overrides", pretrain),
+        list_override("dqn_overrides", dqn),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2500:]
@@ -102,11 +137,17 @@ def main() -> None:
     parser.add_argument("--skip-recipes", action="store_true")
     args = parser.parse_args()
     dev = torch.device(args.device)
-    print(f"torch {torch.__version__}, device {dev}"
-          + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""), flush=True)
+    print(
+        f"torch {torch.__version__}, device {dev}"
+        + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""),
+        flush=True,
+    )
 
     def specs_and_outputs():
-        envs = (Nav2DEnv(batch_size=(8,), device=dev, seed=0), EgocentricPointMassEnv(batch_size=(4,), device=dev, seed=0))
+        envs = (
+            Nav2DEnv(batch_size=(8,), device=dev, seed=0),
+            EgocentricPointMassEnv(batch_size=(4,), device=dev, seed=0),
+        )
         for env in envs:
             check_env_specs(env, seed=0)
             td = env.rollout(5, break_when_any_done=False)
@@ -141,8 +182,11 @@ def main() -> None:
     if not args.skip_recipes:
         out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="device_check_"))
         for env_name, overrides in TINY.items():
-            run_check(f"recipes/reproduce.py env={env_name} device={dev} (tiny problem)",
-                      lambda: reproduce(env_name, dev, out / env_name, *overrides), results)
+            run_check(
+                f"recipes/reproduce.py env={env_name} device={dev} (tiny problem)",
+                lambda env_name=env_name, overrides=overrides: reproduce(env_name, dev, out / env_name, *overrides),
+                results,
+            )
 
     failed = [name for name, ok in results if not ok]
     print(f"\n{len(results) - len(failed)} of {len(results)} checks ok" + (f"; FAILED: {failed}" if failed else ""))

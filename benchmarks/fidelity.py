@@ -8,6 +8,7 @@ states, a small t-SNE), writes its ``analysis.json`` and prints phi / exact at L
 the worst |log2| over 1-6, far / near and Fig. 4's ratios. Runs that already hold an
 ``analysis.json`` with a yardstick are read, not recomputed (``--force`` recomputes).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,9 +21,11 @@ from torchrl_simmetric.analysis.report import analyse_run
 
 def line(name: str, y: dict, seconds: float | None = None) -> str:
     r = y["ratio"]
-    text = (f"{name}: phi/exact at L1 1/3/6/8 {r[0]:.2f} / {r[2]:.2f} / {r[5]:.2f} / {r[7]:.2f}; worst |log2| (1-6) "
-            f"{y['worst_abs_log2']:.2f}; far/near phi {y['phi_far_near']:.3f} (exact {y['exact_far_near']:.3f}); "
-            f"Fig. 4 ratio phi {y['corridor']['phi']:.3f} (exact {y['corridor']['exact']:.3f})")
+    text = (
+        f"{name}: phi/exact at L1 1/3/6/8 {r[0]:.2f} / {r[2]:.2f} / {r[5]:.2f} / {r[7]:.2f}; worst |log2| (1-6) "
+        f"{y['worst_abs_log2']:.2f}; far/near phi {y['phi_far_near']:.3f} (exact {y['exact_far_near']:.3f}); "
+        f"Fig. 4 ratio phi {y['corridor']['phi']:.3f} (exact {y['corridor']['exact']:.3f})"
+    )
     return text if seconds is None else f"{text}; {seconds:.0f} s"
 
 
@@ -42,8 +45,11 @@ def main(argv=None) -> None:
             print(line(run.name, data["yardstick"]))
             continue
         started = time.perf_counter()
-        result = analyse_run(run, {"num_states": 16, "tsne_states": 60, "exact_states": args.states,
-                                   "exact_cells_per_distance": args.cells}, progress=False)
+        result = analyse_run(
+            run,
+            {"num_states": 16, "tsne_states": 60, "exact_states": args.states, "exact_cells_per_distance": args.cells},
+            progress=False,
+        )
         print(line(run.name, result["yardstick"], time.perf_counter() - started), flush=True)
 
 

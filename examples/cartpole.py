@@ -15,6 +15,7 @@ actions, its defaults), nothing of this project's envs:
 
 Copy it and swap the env: every shape comes from the env's specs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,7 +38,13 @@ from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLos
 
 #: --quick: a run of a few seconds, for the smoke test (tests/test_examples.py).
 QUICK = dict(
-    frames=1_000, eval_frames=500, psi_steps=100, phi_steps=50, dqn_frames=300, dqn_warmup=200, eval_episodes=1,
+    frames=1_000,
+    eval_frames=500,
+    psi_steps=100,
+    phi_steps=50,
+    dqn_frames=300,
+    dqn_warmup=200,
+    eval_episodes=1,
 )
 
 
@@ -110,7 +117,10 @@ def main(argv=None) -> dict:
     num_actions = action_spec.space.n
     obs_dim = env.observation_spec["observation"].shape[-1]
     collector = Collector(
-        env, RandomPolicy(action_spec), frames_per_batch=min(1_000, args.frames), total_frames=args.frames,
+        env,
+        RandomPolicy(action_spec),
+        frames_per_batch=min(1_000, args.frames),
+        total_frames=args.frames,
         auto_register_policy_transforms=False,
     )
     rb = ReplayBuffer(storage=LazyTensorStorage(args.frames), batch_size=args.batch_size)
@@ -136,19 +146,29 @@ def main(argv=None) -> dict:
     for step in range(1, args.psi_steps + 1):
         out = update_psi(rb.sample())
         if step % max(args.psi_steps // 5, 1) == 0:
-            print(f"psi step {step:5d}: loss_inverse {float(out['loss_inverse']):.4f}, "
-                  f"accuracy {float(out['accuracy']):.3f}", flush=True)
+            print(
+                f"psi step {step:5d}: loss_inverse {float(out['loss_inverse']):.4f}, "
+                f"accuracy {float(out['accuracy']):.3f}",
+                flush=True,
+            )
     with torch.no_grad():
         id_accuracy = float(id_loss(held_out)["accuracy"])
-    print(f"inverse-dynamics accuracy (held out, {held_out.numel():,} transitions): {id_accuracy:.3f} "
-          f"(chance {1 / num_actions:.2f}; at {time.perf_counter() - started:.1f} s)", flush=True)
+    print(
+        f"inverse-dynamics accuracy (held out, {held_out.numel():,} transitions): {id_accuracy:.3f} "
+        f"(chance {1 / num_actions:.2f}; at {time.perf_counter() - started:.1f} s)",
+        flush=True,
+    )
 
     # 3. Multi-step encoder phi: ||phi(x) - phi(y)||_1 regressed on d_hat(x, y) =
     #    mean_a[(1 - gamma) ||psi(x) - psi(y)||_1 + gamma ||P(phi_bar(x), a) - P(phi_bar(y), a)||_1]
     #    (eq. 4) over all pairs of the batch; psi frozen inside the loss, P trained beside phi.
     phi = MLPEncoder(obs_dim, latent_dim=args.latent_dim)
     metric_loss = RecursiveMetricLoss(
-        phi, ForwardModel(phi.latent_dim, num_actions), base_encoder=psi, action_spec=action_spec, gamma=args.gamma,
+        phi,
+        ForwardModel(phi.latent_dim, num_actions),
+        base_encoder=psi,
+        action_spec=action_spec,
+        gamma=args.gamma,
         # C divided by its batch mean: the metric's scale near 1 whatever psi's (the recipe's default too).
         base_scale="batch_mean",
     )
@@ -172,14 +192,19 @@ def main(argv=None) -> dict:
     for step in range(1, args.phi_steps + 1):
         out = update_phi(rb.sample())
         if step % max(args.phi_steps // 5, 1) == 0:
-            print(f"phi step {step:5d}: loss_metric {float(out['loss_metric']):.4f}, "
-                  f"loss_forward {float(out['loss_forward']):.4f}, target_distance "
-                  f"{float(out['target_distance']):.3f}, latent_distance {float(out['latent_distance']):.3f}",
-                  flush=True)
+            print(
+                f"phi step {step:5d}: loss_metric {float(out['loss_metric']):.4f}, "
+                f"loss_forward {float(out['loss_forward']):.4f}, target_distance "
+                f"{float(out['target_distance']):.3f}, latent_distance {float(out['latent_distance']):.3f}",
+                flush=True,
+            )
     with torch.no_grad():
         metric_after = float(metric_loss(held_out[: args.batch_size])["loss_metric"])
-    print(f"metric loss (held out, {args.batch_size} states): {metric_before:.4f} fresh -> {metric_after:.4f} trained "
-          f"(at {time.perf_counter() - started:.1f} s)", flush=True)
+    print(
+        f"metric loss (held out, {args.batch_size} states): {metric_before:.4f} fresh -> {metric_after:.4f} trained "
+        f"(at {time.perf_counter() - started:.1f} s)",
+        flush=True,
+    )
 
     # 4. DQN on phi. Frozen by default (the representation is what is evaluated), rescaled so that
     #    its latents vary with unit std: a metric trained with base_scale="batch_mean" has small
@@ -209,7 +234,11 @@ def main(argv=None) -> dict:
     eval_env = make_env(args.seed + 2)
     return_before = greedy_return(actor, eval_env, args.eval_episodes, seed=args.seed + 2)
     collector = Collector(
-        env, policy, frames_per_batch=10, total_frames=args.dqn_frames, init_random_frames=args.dqn_warmup,
+        env,
+        policy,
+        frames_per_batch=10,
+        total_frames=args.dqn_frames,
+        init_random_frames=args.dqn_warmup,
         auto_register_policy_transforms=False,
     )
     frames, q_loss = 0, float("nan")
@@ -222,9 +251,12 @@ def main(argv=None) -> dict:
                 q_loss = float(update_q(dqn_rb.sample()))
     collector.shutdown()
     return_after = greedy_return(actor, eval_env, args.eval_episodes, seed=args.seed + 2)
-    print(f"DQN on {'fine-tuned' if args.finetune else 'frozen'} phi, {frames:,} frames: loss {q_loss:.4f}, "
-          f"greedy return {return_before:.1f} before -> {return_after:.1f} after "
-          f"(mean of {args.eval_episodes} episodes)", flush=True)
+    print(
+        f"DQN on {'fine-tuned' if args.finetune else 'frozen'} phi, {frames:,} frames: loss {q_loss:.4f}, "
+        f"greedy return {return_before:.1f} before -> {return_after:.1f} after "
+        f"(mean of {args.eval_episodes} episodes)",
+        flush=True,
+    )
 
     summary = {
         "inverse_dynamics_accuracy": id_accuracy,

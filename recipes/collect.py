@@ -4,6 +4,7 @@
 
 Load it back with ``torchrl_simmetric.data.load_dataset(DIR)``.
 """
+
 from __future__ import annotations
 
 import hydra

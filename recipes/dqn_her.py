@@ -5,6 +5,7 @@ a pretraining run (multi-step phi, single-step psi) or at random.
 
 Writes DIR/summary.json (env_steps, final_success_rate, eval_success_rate, wall_s, ...).
 """
+
 from __future__ import annotations
 
 import hydra

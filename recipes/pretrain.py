@@ -5,6 +5,7 @@
 
 Load the encoders with ``torchrl_simmetric.load_encoder(RUN_DIR, "single_step" | "multi_step")``.
 """
+
 from __future__ import annotations
 
 import hydra

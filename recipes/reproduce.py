@@ -4,6 +4,7 @@
     python recipes/reproduce.py preset=cpu      # a reduced problem for a 2-core CPU
     python recipes/reproduce.py preset=paper device=cuda
 """
+
 from __future__ import annotations
 
 import hydra

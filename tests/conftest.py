@@ -1,4 +1,5 @@
 """Independent reference implementations the tests compare the library against."""
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """autocast=auto: bf16 only where the device computes it natively, float32 elsewhere."""
+
 import pytest
 import torch
 
@@ -69,7 +70,9 @@ def test_autocast_context_refuses_auto_unresolved():
 
 
 def test_q_network_accepts_auto_and_refuses_unknown_names():
-    encoder = CoordConvEncoder((3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1))
+    encoder = CoordConvEncoder(
+        (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1)
+    )
     net = QNetwork(encoder, num_actions=4, autocast="auto")
     assert net(torch.zeros(2, 3, 8, 8)).dtype == torch.float32  # the head runs in fp32 either way
     assert net._resolved["cpu"] == resolve_autocast("auto", CPU)[0]

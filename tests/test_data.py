@@ -2,12 +2,11 @@ import json
 import os
 import shutil
 
-import numpy as np
 import pytest
 import torch
+from conftest import python_bfs, python_move
 from tensordict import MemoryMappedTensor
 
-from conftest import python_bfs, python_move
 from torchrl_simmetric.data import DatasetError, collect_dataset, load_dataset, make_dataset_env
 from torchrl_simmetric.data import dataset as dataset_module
 
@@ -18,8 +17,14 @@ ENV = dict(grid_size=10, num_obstacles=6, min_goal_dist=5, max_steps=30)
 def small_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("data") / "nav2d"
     collect_dataset(
-        out, env_kwargs=ENV, num_transitions=20_000, epsilon=0.5, num_envs=64,
-        frames_per_batch=2048, seed=0, progress=False,
+        out,
+        env_kwargs=ENV,
+        num_transitions=20_000,
+        epsilon=0.5,
+        num_envs=64,
+        frames_per_batch=2048,
+        seed=0,
+        progress=False,
     )
     return out
 
@@ -136,8 +141,7 @@ def test_interrupted_collection_leaves_nothing_loadable(tmp_path, monkeypatch):
     monkeypatch.setattr(dataset_module.Nav2DCodec, "transition_record", interrupt_on_second_batch)
     out = tmp_path / "ds"
     with pytest.raises(KeyboardInterrupt):
-        collect_dataset(out, env_kwargs=ENV, num_transitions=8192, num_envs=64,
-                        frames_per_batch=1024, progress=False)
+        collect_dataset(out, env_kwargs=ENV, num_transitions=8192, num_envs=64, frames_per_batch=1024, progress=False)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
 
@@ -167,8 +171,13 @@ def test_round_trip_observations_identical_to_what_the_env_produced(tmp_path):
     observation must be exactly the env's, with the goal channel masked."""
     num_envs, steps, batches = 16, 8, 4
     out = collect_dataset(
-        tmp_path / "rt", env_kwargs=ENV, num_transitions=num_envs * steps * batches, num_envs=num_envs,
-        frames_per_batch=num_envs * steps, seed=3, progress=False,
+        tmp_path / "rt",
+        env_kwargs=ENV,
+        num_transitions=num_envs * steps * batches,
+        num_envs=num_envs,
+        frames_per_batch=num_envs * steps,
+        seed=3,
+        progress=False,
     )
     data = load_dataset(out)[torch.arange(num_envs * steps * batches)]
     data = data.reshape(batches, num_envs, steps)  # collector batches are [envs, time], flattened

@@ -1,4 +1,5 @@
 """The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4."""
+
 import torch
 
 from torchrl_simmetric.dqn import greedy_success_rate, rescale_latent, train_dqn_her
@@ -10,7 +11,9 @@ EMPTY_8x8 = dict(grid_size=8, num_obstacles=0, min_goal_dist=4, max_steps=30)
 
 def test_rescale_latent_scales_the_output_exactly_and_to_unit_spread():
     torch.manual_seed(0)
-    encoder = CoordConvEncoder((3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1))
+    encoder = CoordConvEncoder(
+        (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1)
+    )
     obs = Nav2DEnv(**EMPTY_8x8, batch_size=(64,), seed=0).reset()["observation"]
     with torch.no_grad():
         before = encoder(obs)
@@ -40,8 +43,17 @@ def test_dqn_her_from_scratch_solves_an_empty_8x8_grid():
     torch.manual_seed(0)
     encoder = CoordConvEncoder((3, 8, 8), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
     out = train_dqn_her(
-        encoder, env_kwargs=EMPTY_8x8, total_steps=4000, num_envs=4, steps_per_batch=4, lr=1e-3,
-        eps_steps=1000, eval_every=500, warmup_steps=200, strategy="future", seed=0,
+        encoder,
+        env_kwargs=EMPTY_8x8,
+        total_steps=4000,
+        num_envs=4,
+        steps_per_batch=4,
+        lr=1e-3,
+        eps_steps=1000,
+        eval_every=500,
+        warmup_steps=200,
+        strategy="future",
+        seed=0,
         autocast="auto",  # the recipe's default
     )
     assert out["env_steps"] >= 4000
@@ -54,10 +66,17 @@ def test_timings_split_the_network_passes_by_the_part_they_run_in():
     its shares inside collect / loss / evaluation, each share fits inside its part, and the
     parts fit inside the total."""
     torch.manual_seed(0)
-    encoder = CoordConvEncoder((3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1))
+    encoder = CoordConvEncoder(
+        (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1)
+    )
     timings: dict = {}
     out = train_dqn_her(
-        encoder, env_kwargs=EMPTY_8x8, total_steps=200, warmup_steps=100, eval_every=100, eval_episodes=4,
+        encoder,
+        env_kwargs=EMPTY_8x8,
+        total_steps=200,
+        warmup_steps=100,
+        eval_every=100,
+        eval_episodes=4,
         timings=timings,
     )
     parts = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "evaluation")

@@ -1,4 +1,5 @@
 """recipes/dqn_her.py: the contract's summary, encoder initialisation, and bad input."""
+
 import json
 import subprocess
 import sys
@@ -12,9 +13,19 @@ from torchrl_simmetric.modules import CoordConvEncoder
 from torchrl_simmetric.pretrain import save_encoder
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["env.grid_size=8", "env.num_obstacles=0", "env.min_goal_dist=4", "env.max_steps=20",
-        "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]", "total_steps=120",
-        "warmup_steps=40", "eval.every=60", "eval.episodes=4", "progress=false"]
+TINY = [
+    "env.grid_size=8",
+    "env.num_obstacles=0",
+    "env.min_goal_dist=4",
+    "env.max_steps=20",
+    "encoder.latent_dim=16",
+    "encoder.hidden_channels=[8,8,8,8,8]",
+    "total_steps=120",
+    "warmup_steps=40",
+    "eval.every=60",
+    "eval.episodes=4",
+    "progress=false",
+]
 
 
 def config(*overrides):
@@ -35,7 +46,10 @@ def test_recipe_writes_the_contract_summary(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "dqn_her.py"), "init=none", "seed=1", f"out_dir={out}", *TINY],
-        capture_output=True, text=True, cwd=ROOT, timeout=600,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert str(out) in proc.stdout
@@ -50,11 +64,15 @@ def test_recipe_writes_the_contract_summary(tmp_path):
 
 def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     run = fake_pretrain_run(tmp_path / "pre", 8)
-    summary = run_dqn_her(config("init=multi_step", f"encoder_path={run}", "finetune=false", f"out_dir={tmp_path / 'a'}"))
+    summary = run_dqn_her(
+        config("init=multi_step", f"encoder_path={run}", "finetune=false", f"out_dir={tmp_path / 'a'}")
+    )
     assert summary["init"] == "multi_step" and summary["finetune"] is False
     assert summary["env_steps"] >= 120
     assert summary["latent_factor"] is None  # latent_scale=none: the encoder as trained
-    scaled = run_dqn_her(config("init=multi_step", f"encoder_path={run}", "latent_scale=unit", f"out_dir={tmp_path / 'b'}"))
+    scaled = run_dqn_her(
+        config("init=multi_step", f"encoder_path={run}", "latent_scale=unit", f"out_dir={tmp_path / 'b'}")
+    )
     assert scaled["latent_factor"] > 0 and scaled["env_steps"] >= 120
     # A fresh encoder (init=none) is scaled the same way: its latents barely vary either.
     fresh = run_dqn_her(config("init=none", "latent_scale=unit", f"out_dir={tmp_path / 'c'}"))

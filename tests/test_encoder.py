@@ -1,5 +1,6 @@
 """CoordConvEncoder's fresh weights (init=) and its exact output scaling, and phi started
 from psi (pretrain.init_from_base)."""
+
 import pytest
 import torch
 

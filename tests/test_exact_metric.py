@@ -1,7 +1,7 @@
 import pytest
 import torch
-from torch import nn
 from tensordict import TensorDict
+from torch import nn
 from torchrl.objectives import SoftUpdate
 
 from torchrl_simmetric.analysis import exact_recursive_metric
@@ -59,7 +59,11 @@ def train_on_tabular_mdp(gamma, reduction, steps=1500, num_states=10, num_action
     phi = nn.Linear(num_states, 64, bias=False)
     forward_model = ForwardModel(64, num_actions)
     loss = RecursiveMetricLoss(
-        phi, forward_model, base_encoder=psi, num_actions=num_actions, gamma=gamma,
+        phi,
+        forward_model,
+        base_encoder=psi,
+        num_actions=num_actions,
+        gamma=gamma,
         action_reduction=reduction,
     )
     updater = SoftUpdate(loss, tau=0.02)

@@ -1,5 +1,6 @@
 """The library on envs this project did not write: make_q_actor + DQNLoss on a stock TorchRL
 GymEnv, and the CartPole example script run end to end."""
+
 import os
 import re
 import subprocess
@@ -57,8 +58,9 @@ def test_q_actor_on_a_stock_gym_env_acts_one_hot_and_trains_with_dqn_loss():
 def test_q_actor_keeps_categorical_actions_and_reads_in_keys():
     # This project's Nav2D: Categorical spec, int64 index actions (the DQN + HER recipe's case).
     nav = Nav2DEnv(grid_size=8, num_obstacles=0, min_goal_dist=4, batch_size=(4,), seed=0)
-    actor = make_q_actor(nav, CoordConvEncoder((3, 8, 8), latent_dim=8, hidden_channels=(8,), kernel_sizes=(3, 3),
-                                               pool_after=(1, 1)))
+    actor = make_q_actor(
+        nav, CoordConvEncoder((3, 8, 8), latent_dim=8, hidden_channels=(8,), kernel_sizes=(3, 3), pool_after=(1, 1))
+    )
     assert isinstance(actor.spec["action"], Categorical)
     td = actor(nav.reset())
     assert td["action"].shape == (4,) and td["action"].dtype == torch.int64
@@ -78,8 +80,12 @@ def test_q_actor_refuses_a_continuous_action_spec_with_the_fix():
 
 def test_cartpole_example_runs_and_learns_inverse_dynamics():
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "cartpole.py"), "--quick"], capture_output=True, text=True,
-        cwd=ROOT, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"},
+        [sys.executable, str(ROOT / "examples" / "cartpole.py"), "--quick"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     accuracy = re.search(r"inverse-dynamics accuracy \(held out[^)]*\): ([0-9.]+)", proc.stdout)

@@ -1,4 +1,5 @@
 """Hindsight relabelling, checked property by property on small buffers fed by a collector."""
+
 import pytest
 import torch
 from torchrl.collectors import Collector
@@ -16,8 +17,11 @@ def collect(num_envs=4, batches=6, steps=10, seed=0, track_traj_ids=True):
     torch.manual_seed(seed)
     env = Nav2DEnv(**ENV, batch_size=(num_envs,), seed=seed)
     collector = Collector(
-        env, make_expert_policy(env, epsilon=0.7), frames_per_batch=num_envs * steps,
-        total_frames=num_envs * steps * batches, auto_register_policy_transforms=False,
+        env,
+        make_expert_policy(env, epsilon=0.7),
+        frames_per_batch=num_envs * steps,
+        total_frames=num_envs * steps * batches,
+        auto_register_policy_transforms=False,
         track_traj_ids=track_traj_ids,
     )
     out = [b.clone() for b in collector]
@@ -116,8 +120,12 @@ def test_relabelled_goals_come_from_the_same_episode(strategy):
             episode = episodes[int(batch["episode"][i])]
             cells = [tuple(tr["next", "achieved_goal"].tolist()) for tr in episode]
             # Where the sampled transition sits in its episode.
-            here = [t for t, tr in enumerate(episode) if tr["achieved_goal"].tolist() == batch["achieved_goal"][i].tolist()
-                    and int(tr["action"]) == int(batch["action"][i])]
+            here = [
+                t
+                for t, tr in enumerate(episode)
+                if tr["achieved_goal"].tolist() == batch["achieved_goal"][i].tolist()
+                and int(tr["action"]) == int(batch["action"][i])
+            ]
             goal = tuple(batch["desired_goal"][i].tolist())
             if strategy == "final":
                 assert goal == cells[-1]
@@ -149,8 +157,12 @@ def test_rows_that_are_not_relabelled_keep_the_env_flags():
     kept = batch[32:]  # TorchRL relabels the first int(n * her_ratio) rows
     for i in range(32):
         source = episodes[int(kept["episode"][i])]
-        step = next(t for t in source if t["achieved_goal"].tolist() == kept["achieved_goal"][i].tolist()
-                    and t["action"].item() == kept["action"][i].item())
+        step = next(
+            t
+            for t in source
+            if t["achieved_goal"].tolist() == kept["achieved_goal"][i].tolist()
+            and t["action"].item() == kept["action"][i].item()
+        )
         assert kept["desired_goal"][i].tolist() == source[0]["desired_goal"].tolist()
         assert kept["next", "terminated"][i].item() == step["next", "terminated"].item()
 

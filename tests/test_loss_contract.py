@@ -2,6 +2,7 @@
 1-3): every action encoding TorchRL produces, any leading batch dims, and TorchRL's loss
 conventions (out_keys, KeyErrors that say which set_keys fixes them, functional networks,
 target updaters, no value estimator, a base encoder that is used and never changed)."""
+
 import re
 
 import pytest
@@ -26,21 +27,27 @@ def transitions(n, *, num_actions=A, seed=0, walk_steps=2):
     def states(*shape):
         return torch.randn(*shape, OBS, generator=g)
 
-    td = TensorDict({
-        "observation": states(n),
-        "action": torch.randint(num_actions, (n,), generator=g),
-        ("next", "observation"): states(n),
-        ("successors", "observation"): states(n, num_actions),
-        ("walk", "observation"): states(n, walk_steps),
-        # two action sequences in the batch: only pairs that share one are trained
-        ("walk", "action"): torch.randint(2, (n, 1), generator=g).expand(n, walk_steps).clone(),
-    }, [n])
-    td["partners", "near"] = TensorDict({
-        "observation": states(n),
-        ("next", "observation"): states(n),
-        ("successors", "observation"): states(n, num_actions),
-        ("walk", "observation"): states(n, walk_steps),
-    }, [n])
+    td = TensorDict(
+        {
+            "observation": states(n),
+            "action": torch.randint(num_actions, (n,), generator=g),
+            ("next", "observation"): states(n),
+            ("successors", "observation"): states(n, num_actions),
+            ("walk", "observation"): states(n, walk_steps),
+            # two action sequences in the batch: only pairs that share one are trained
+            ("walk", "action"): torch.randint(2, (n, 1), generator=g).expand(n, walk_steps).clone(),
+        },
+        [n],
+    )
+    td["partners", "near"] = TensorDict(
+        {
+            "observation": states(n),
+            ("next", "observation"): states(n),
+            ("successors", "observation"): states(n, num_actions),
+            ("walk", "observation"): states(n, walk_steps),
+        },
+        [n],
+    )
     return td
 
 
@@ -69,8 +76,13 @@ def assert_same_outputs(a, b):
 def encodings(action, num_actions=A):
     """The same actions as TorchRL writes them: index [*B], [*B, 1], one-hot int64 / bool / float."""
     one_hot = F.one_hot(action, num_actions)
-    return {"index": action, "index [*B, 1]": action.unsqueeze(-1), "one-hot int64": one_hot,
-            "one-hot bool": one_hot.bool(), "one-hot float": one_hot.float()}
+    return {
+        "index": action,
+        "index [*B, 1]": action.unsqueeze(-1),
+        "one-hot int64": one_hot,
+        "one-hot bool": one_hot.bool(),
+        "one-hot float": one_hot.float(),
+    }
 
 
 # ---------------------------------------------------------------------------------- actions
@@ -84,10 +96,14 @@ def test_inverse_dynamics_takes_every_action_encoding_and_matches_an_independent
         out = loss(td.clone().set("action", action))
         assert torch.allclose(out["loss_inverse"], expected, atol=1e-6), name
         assert out["accuracy"] == (logits.argmax(-1) == a).float().mean(), name
-    for spec, action in [(Categorical(A), a), (Categorical(A, shape=(1,)), a.unsqueeze(-1)),
-                         (OneHot(A), F.one_hot(a, A).bool()), (Composite(action=OneHot(A)), F.one_hot(a, A)),
-                         (MultiCategorical([A]), a.unsqueeze(-1)),  # one sub-action: one discrete action
-                         (MultiOneHot([A]), F.one_hot(a, A))]:
+    for spec, action in [
+        (Categorical(A), a),
+        (Categorical(A, shape=(1,)), a.unsqueeze(-1)),
+        (OneHot(A), F.one_hot(a, A).bool()),
+        (Composite(action=OneHot(A)), F.one_hot(a, A)),
+        (MultiCategorical([A]), a.unsqueeze(-1)),  # one sub-action: one discrete action
+        (MultiOneHot([A]), F.one_hot(a, A)),
+    ]:
         with_spec = InverseDynamicsLoss(encoder, head, action_spec=spec)
         assert torch.allclose(with_spec(td.clone().set("action", action))["loss_inverse"], expected, atol=1e-6), spec
 
@@ -97,7 +113,7 @@ def test_metric_loss_gives_the_same_loss_for_every_action_encoding(targets):
     loss, _, _ = metric_loss(targets)
     td = transitions(8)
     reference = loss(td)
-    for name, action in encodings(td["action"]).items():
+    for action in encodings(td["action"]).values():
         assert_same_outputs(loss(td.clone().set("action", action)), reference)
     spec_only, _, _ = metric_loss(targets, num_actions=None, action_spec=OneHot(A))
     assert spec_only.num_actions == A
@@ -118,8 +134,10 @@ def test_refused_actions_name_the_key_what_came_and_the_fix():
         (torch.randint(2, (6, A)) * 2, ["int64 actions of shape", "not one-hot", "MultiCategorical", "joint action"]),
         # wrong width, wrong leading dims
         (F.one_hot(a, A + 1), [r"the loss has 3 actions"]),
-        (torch.randint(2, (6, 2)), [r"int64 actions of shape \[6, 2\]", "the loss has 3 actions", "MultiCategorical",
-                                    "joint action"]),
+        (
+            torch.randint(2, (6, 2)),
+            [r"int64 actions of shape \[6, 2\]", "the loss has 3 actions", "MultiCategorical", "joint action"],
+        ),
         (a.reshape(6, 1, 1), ["one action index per transition"]),
     ]
     unbatched = td.clone()
@@ -180,17 +198,20 @@ def test_inverse_dynamics_on_a_9_by_9_batch_of_9_actions_is_the_flat_loss():
     assert_same_outputs(out, loss(flat))
     wrong = F.cross_entropy(logits.reshape(9, 9, 9), a.reshape(9, 9))  # what the unflattened call computed
     assert not torch.allclose(wrong, expected, atol=1e-3)
-    for name, action in encodings(grid["action"], 9).items():
+    for action in encodings(grid["action"], 9).values():
         assert_same_outputs(loss(grid.clone().set("action", action)), out)
 
 
-@pytest.mark.parametrize("targets,kwargs", [
-    ("latent_model", {}),
-    ("latent_model", {"partners": {"near": 2.0}, "base_scale": "batch_mean"}),
-    ("successors", {"partners": {"near": 1.0}}),
-    ("same_action", {}),
-    ("coupled_walk", {"partners": {"near": 0.5}}),
-])
+@pytest.mark.parametrize(
+    "targets,kwargs",
+    [
+        ("latent_model", {}),
+        ("latent_model", {"partners": {"near": 2.0}, "base_scale": "batch_mean"}),
+        ("successors", {"partners": {"near": 1.0}}),
+        ("same_action", {}),
+        ("coupled_walk", {"partners": {"near": 0.5}}),
+    ],
+)
 def test_metric_loss_on_t_by_b_batches_is_the_flat_loss(targets, kwargs):
     """Pairs over all T * B samples, sub-tensordicts (successors [T, B, A, ...], walks
     [T, B, n, ...] and their actions, partners) flattened the same way."""
@@ -242,13 +263,16 @@ def test_batches_from_torchrl_envs():
 
 
 # ---------------------------------------------------------------------------------- conventions
-@pytest.mark.parametrize("build", [
-    lambda: inverse_loss()[0],
-    lambda: inverse_loss(forward=True)[0],
-    lambda: metric_loss("latent_model")[0],
-    lambda: metric_loss("successors", partners={"near": 1.0})[0],
-    lambda: metric_loss("coupled_walk")[0],
-])
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: inverse_loss()[0],
+        lambda: inverse_loss(forward=True)[0],
+        lambda: metric_loss("latent_model")[0],
+        lambda: metric_loss("successors", partners={"near": 1.0})[0],
+        lambda: metric_loss("coupled_walk")[0],
+    ],
+)
 def test_out_keys_list_what_forward_writes(build):
     loss = build()
     out = loss(transitions(6))
@@ -267,8 +291,11 @@ def _missing(loss, td, key):
 def test_missing_keys_name_the_key_and_the_set_keys_that_fixes_it():
     td = transitions(6)
     inverse, _, _, _ = inverse_loss()
-    for key, field in [("observation", "observation"), ("action", "action"),
-                       (("next", "observation"), "next_observation")]:
+    for key, field in [
+        ("observation", "observation"),
+        ("action", "action"),
+        (("next", "observation"), "next_observation"),
+    ]:
         message = _missing(inverse, td, key)
         assert repr(key) in message and f"set_keys({field}=" in message, message
     inverse.set_keys(observation="pixels")
@@ -323,17 +350,26 @@ def test_inverse_dynamics_state_dicts_old_and_new_load():
     encoder = CoordConvEncoder((3, 6, 6), **small)
     head, model = InverseDynamicsHead(D, A, hidden=8), ForwardModel(D, A, hidden=8)
     loss = InverseDynamicsLoss(encoder, head, forward_model=model)
-    td = TensorDict({"observation": torch.randn(4, 3, 6, 6), "action": torch.randint(A, (4,)),
-                     ("next", "observation"): torch.randn(4, 3, 6, 6)}, [4])
+    td = TensorDict(
+        {
+            "observation": torch.randn(4, 3, 6, 6),
+            "action": torch.randint(A, (4,)),
+            ("next", "observation"): torch.randn(4, 3, 6, 6),
+        },
+        [4],
+    )
     # a checkpoint written before the networks were functional: plain-submodule keys, and no
     # non-persistent buffers (CoordConv's coordinate channels)
-    legacy = {f"{name}.{k}": v + 0.5 for name, module in [("encoder", encoder), ("inverse_model", head),
-                                                           ("forward_model", model)]
-              for k, v in module.state_dict().items()}
+    legacy = {
+        f"{name}.{k}": v + 0.5
+        for name, module in [("encoder", encoder), ("inverse_model", head), ("forward_model", model)]
+        for k, v in module.state_dict().items()
+    }
     torch.manual_seed(1)
     fresh_encoder = CoordConvEncoder((3, 6, 6), **small)
-    fresh = InverseDynamicsLoss(fresh_encoder, InverseDynamicsHead(D, A, hidden=8),
-                                forward_model=ForwardModel(D, A, hidden=8))
+    fresh = InverseDynamicsLoss(
+        fresh_encoder, InverseDynamicsHead(D, A, hidden=8), forward_model=ForwardModel(D, A, hidden=8)
+    )
     fresh.load_state_dict(legacy)  # strict
     for k, v in encoder.state_dict().items():
         assert torch.equal(fresh_encoder.state_dict()[k], v + 0.5), k
@@ -374,7 +410,9 @@ def test_base_encoder_is_used_never_changed():
     # loss.to() moves it with the other networks
     loss.double()
     assert psi[0].weight.dtype == torch.float64
-    assert torch.isfinite(loss(transitions(6).apply(lambda t: t.double() if t.is_floating_point() else t))["loss_metric"])
+    assert torch.isfinite(
+        loss(transitions(6).apply(lambda t: t.double() if t.is_floating_point() else t))["loss_metric"]
+    )
 
 
 def test_whether_base_encoder_weights_are_saved_is_the_callers_choice():
@@ -416,7 +454,10 @@ def test_target_updaters_drive_the_target_encoder(updater_class):
 @pytest.mark.parametrize("build", [lambda: inverse_loss()[0], lambda: metric_loss()[0]])
 def test_no_value_estimator(build):
     loss = build()
-    for call in (lambda: loss.make_value_estimator(), lambda: loss.make_value_estimator(ValueEstimators.TD0),
-                 lambda: loss.value_estimator):
+    for call in (
+        lambda: loss.make_value_estimator(),
+        lambda: loss.make_value_estimator(ValueEstimators.TD0),
+        lambda: loss.value_estimator,
+    ):
         with pytest.raises(NotImplementedError, match=f"{type(loss).__name__} has no value estimator"):
             call()

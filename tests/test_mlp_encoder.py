@@ -1,4 +1,5 @@
 """MLPEncoder: shapes, errors, fresh latents on CartPole states, the exact output rescale."""
+
 import pytest
 import torch
 

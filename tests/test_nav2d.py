@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 import torch
+from conftest import python_bfs, python_move
 from torchrl.envs.utils import check_env_specs
 
-from conftest import python_bfs, python_move
 from torchrl_simmetric.envs import (
     CorridorLayout,
     LayoutSample,
@@ -262,6 +262,8 @@ def test_runs_on_the_meta_free_default_device_and_cuda_if_present():
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     for device in devices:
         env = Nav2DEnv(batch_size=(8,), device=device, seed=0)
-        td = env.rollout(60, policy=lambda td: td.set("action", env.expert_action(td)), break_when_any_done=False)
+        td = env.rollout(
+            60, policy=lambda td, env=env: td.set("action", env.expert_action(td)), break_when_any_done=False
+        )
         assert td.device.type == device
         assert td["next", "terminated"].any()

@@ -181,13 +181,17 @@ def test_fused_soft_update_matches_torchrl_soft_update():
             ref_target = reference.target_encoder_network_params[name]
             assert torch.allclose(fused.target_encoder_network_params[name], ref_target, atol=1e-6)
     # and it really moved: 0.9 * old target + 0.1 * online at every step
-    assert not torch.allclose(fused.target_encoder_network_params["weight"], state["target_encoder_network_params.weight"])
+    assert not torch.allclose(
+        fused.target_encoder_network_params["weight"], state["target_encoder_network_params.weight"]
+    )
 
 
 def test_set_keys_and_bad_options():
     loss, _, _ = make_metric_loss()
     td = batch()
-    renamed = TensorDict({"pixels": td["observation"], "act": td["action"], ("next", "pixels"): td["next", "observation"]}, [B])
+    renamed = TensorDict(
+        {"pixels": td["observation"], "act": td["action"], ("next", "pixels"): td["next", "observation"]}, [B]
+    )
     loss.set_keys(observation="pixels", action="act", next_observation=("next", "pixels"))
     assert loss.in_keys == ["pixels", "act", ("next", "pixels")]
     assert torch.isfinite(loss(renamed)["loss_metric"])
@@ -206,8 +210,12 @@ def test_set_keys_and_bad_options():
         RecursiveMetricLoss(nn.Linear(OBS, D), ForwardModel(D, A), num_actions=A)
     small = dict(latent_dim=D, hidden_channels=(4,), kernel_sizes=(3, 3), pool_after=(1, 1))
     with pytest.raises(ValueError, match=r"base encoder was built for observations of shape \(3, 10, 10\)"):
-        RecursiveMetricLoss(CoordConvEncoder((3, 8, 8), **small), ForwardModel(D, A), num_actions=A,
-                            base_encoder=CoordConvEncoder((3, 10, 10), **small))
+        RecursiveMetricLoss(
+            CoordConvEncoder((3, 8, 8), **small),
+            ForwardModel(D, A),
+            num_actions=A,
+            base_encoder=CoordConvEncoder((3, 10, 10), **small),
+        )
     for tau in (0.0, -0.1, 1.5):
         with pytest.raises(ValueError, match="tau must lie in"):
             FusedSoftUpdate(loss, tau=tau)
@@ -237,10 +245,14 @@ def test_inverse_dynamics_loss_learns_actions_of_a_toy_mdp():
 
 
 def test_inverse_dynamics_loss_options_and_keys():
-    encoder = CoordConvEncoder((3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(1, 3, 3), pool_after=(1, 2, 1))
+    encoder = CoordConvEncoder(
+        (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(1, 3, 3), pool_after=(1, 2, 1)
+    )
     fwd = ForwardModel(16, 4)
     loss = InverseDynamicsLoss(encoder, InverseDynamicsHead(16, 4), forward_model=fwd)
-    td = TensorDict({"obs": torch.randn(5, 3, 8, 8), "a": torch.randint(4, (5,)), ("next", "obs"): torch.randn(5, 3, 8, 8)}, [5])
+    td = TensorDict(
+        {"obs": torch.randn(5, 3, 8, 8), "a": torch.randint(4, (5,)), ("next", "obs"): torch.randn(5, 3, 8, 8)}, [5]
+    )
     loss.set_keys(observation="obs", action="a", next_observation=("next", "obs"))
     out = loss(td)
     assert set(out.keys()) == {"loss_inverse", "loss_forward", "accuracy"}

@@ -1,4 +1,5 @@
 """EgocentricPointMassEnv: physics, rendering and expert invariants, checked independently."""
+
 import math
 
 import numpy as np
@@ -79,8 +80,9 @@ def test_the_agent_never_passes_through_obstacles_or_walls():
 
 
 def test_velocity_follows_the_chosen_acceleration():
-    env = EgocentricPointMassEnv(grid_size=12, num_obstacles=0, min_goal_dist=1, max_steps=200, image_size=16,
-                                 batch_size=(8,), seed=0)
+    env = EgocentricPointMassEnv(
+        grid_size=12, num_obstacles=0, min_goal_dist=1, max_steps=200, image_size=16, batch_size=(8,), seed=0
+    )
     env.reset()
     # Put every agent in the middle, at rest, so that nothing is hit within a few steps.
     for i, data in enumerate(env._datas):

@@ -1,4 +1,5 @@
 """Fig. 5 analysis on an encoder whose attention is known by construction."""
+
 import torch
 from torch import nn
 
@@ -24,7 +25,7 @@ class RightHalfObstacles(nn.Module):
         frame = obs[:, -3:].float()
         red = torch.tensor(PALETTE["obstacle"], dtype=torch.float32).view(1, 3, 1, 1)
         mask = (frame == red).all(1).float()
-        return mask[..., mask.shape[-1] // 2 + 2:].sum((-1, -2)).unsqueeze(-1) + 0 * self.dummy
+        return mask[..., mask.shape[-1] // 2 + 2 :].sum((-1, -2)).unsqueeze(-1) + 0 * self.dummy
 
 
 def test_motion_groups():

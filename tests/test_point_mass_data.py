@@ -1,4 +1,5 @@
 """Point-mass datasets: the compact records render back the env's own images; recipe + loader."""
+
 import json
 import subprocess
 import sys
@@ -48,9 +49,21 @@ def test_collect_recipe_and_load_dataset(tmp_path):
     out = tmp_path / "pm"
     overrides = [f"env.{k}={v}" for k, v in SMALL.items()]
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "collect.py"), "env=point_mass", "num_transitions=3000",
-         "num_envs=16", "frames_per_batch=512", f"out_dir={out}", "progress=false", *overrides],
-        capture_output=True, text=True, cwd=ROOT, timeout=600,
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "collect.py"),
+            "env=point_mass",
+            "num_transitions=3000",
+            "num_envs=16",
+            "frames_per_batch=512",
+            f"out_dir={out}",
+            "progress=false",
+            *overrides,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     meta = json.loads((out / "meta.json").read_text())
@@ -75,10 +88,23 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     from torchrl_simmetric import load_encoder
     from torchrl_simmetric.pretrain import run_pretraining
 
-    overrides = ["env=point_mass", *(f"env.{k}={v}" for k, v in SMALL.items()), "num_transitions=1500",
-                 "num_envs=16", "frames_per_batch=256", "batch_size=16", "single_step.steps=6",
-                 "multi_step.steps=6", "encoder.latent_dim=24", "encoder.hidden_channels=[8,8,8,8,8,8]",
-                 "log_every=3", "checkpoint_every=3", "progress=false", "analysis.num_states=3", f"out_dir={tmp_path / 'run'}"]
+    overrides = [
+        "env=point_mass",
+        *(f"env.{k}={v}" for k, v in SMALL.items()),
+        "num_transitions=1500",
+        "num_envs=16",
+        "frames_per_batch=256",
+        "batch_size=16",
+        "single_step.steps=6",
+        "multi_step.steps=6",
+        "encoder.latent_dim=24",
+        "encoder.hidden_channels=[8,8,8,8,8,8]",
+        "log_every=3",
+        "checkpoint_every=3",
+        "progress=false",
+        "analysis.num_states=3",
+        f"out_dir={tmp_path / 'run'}",
+    ]
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("pretrain", overrides=overrides)
     assert len(cfg.encoder.kernel_sizes) == 7  # the point mass's deeper encoder (paper A.2)
@@ -99,10 +125,20 @@ def test_hindsight_replay_on_the_point_mass_relabels_goal_reward_termination_and
     from torchrl_simmetric.data import GoalReplayBuffer, make_expert_policy
 
     env = EgocentricPointMassEnv(**SMALL, batch_size=(4,), seed=0)
-    collector = Collector(env, make_expert_policy(env, 0.3), frames_per_batch=4 * 40, total_frames=4 * 40 * 3,
-                          auto_register_policy_transforms=False)
-    rb = GoalReplayBuffer(LazyTensorStorage(5000), env_name="point_mass", env_kwargs=env.constructor_kwargs,
-                          strategy="final", her_ratio=1.0)
+    collector = Collector(
+        env,
+        make_expert_policy(env, 0.3),
+        frames_per_batch=4 * 40,
+        total_frames=4 * 40 * 3,
+        auto_register_policy_transforms=False,
+    )
+    rb = GoalReplayBuffer(
+        LazyTensorStorage(5000),
+        env_name="point_mass",
+        env_kwargs=env.constructor_kwargs,
+        strategy="final",
+        her_ratio=1.0,
+    )
     for batch in collector:
         rb.extend_episodes(batch)
     collector.shutdown()
@@ -133,10 +169,20 @@ def test_dqn_recipe_runs_on_the_point_mass(tmp_path):
 
     from torchrl_simmetric.dqn import run_dqn_her
 
-    overrides = ["env=point_mass", *(f"env.{k}={v}" for k, v in SMALL.items()), "encoder.latent_dim=16",
-                 "encoder.hidden_channels=[8,8,8,8,8,8]", "total_steps=80", "warmup_steps=40", "eval.every=40",
-                 "eval.episodes=2", "collector.num_envs=2", "collector.steps_per_batch=4", "progress=false",
-                 f"out_dir={tmp_path / 'dqn'}"]
+    overrides = [
+        "env=point_mass",
+        *(f"env.{k}={v}" for k, v in SMALL.items()),
+        "encoder.latent_dim=16",
+        "encoder.hidden_channels=[8,8,8,8,8,8]",
+        "total_steps=80",
+        "warmup_steps=40",
+        "eval.every=40",
+        "eval.episodes=2",
+        "collector.num_envs=2",
+        "collector.steps_per_batch=4",
+        "progress=false",
+        f"out_dir={tmp_path / 'dqn'}",
+    ]
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("dqn_her", overrides=overrides)
     summary = run_dqn_her(cfg)
@@ -174,11 +220,22 @@ def test_decoder_renders_successors_from_the_stored_state():
     n = 16
     env, td = _rollout(n, 6, seed=6)
     codec = PointMassCodec(SMALL)
-    records = codec.transition_record(td.set("action", torch.zeros(n, dtype=torch.int64)).set(
-        "next", td.select("achieved_goal", "velocity", "layout").clone().update(
-            {"reward": torch.zeros(n, 1), "done": torch.zeros(n, 1, dtype=torch.bool),
-             "terminated": torch.zeros(n, 1, dtype=torch.bool), "truncated": torch.zeros(n, 1, dtype=torch.bool)})),
-        torch.arange(n))
+    records = codec.transition_record(
+        td.set("action", torch.zeros(n, dtype=torch.int64)).set(
+            "next",
+            td.select("achieved_goal", "velocity", "layout")
+            .clone()
+            .update(
+                {
+                    "reward": torch.zeros(n, 1),
+                    "done": torch.zeros(n, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(n, 1, dtype=torch.bool),
+                    "truncated": torch.zeros(n, 1, dtype=torch.bool),
+                }
+            ),
+        ),
+        torch.arange(n),
+    )
     episodes = codec.episode_record(td)
     batch = codec.decoder(episodes, successors=True)(records)
     succ = batch["successors", "observation"]
@@ -189,7 +246,10 @@ def test_decoder_renders_successors_from_the_stored_state():
         # from the stored state (1/512 cell, float16 velocity): positions within a few 1/512
         assert torch.allclose(batch["successors", "achieved_goal"][:, a], out["achieved_goal"], atol=0.02), a
         # the frames are the masked-goal renders of those states: the old frame, then the new one
-        same = (succ[:, a, 3:] == codec.decoder(episodes)._frames(
-            td["layout"], out["achieved_goal"].unsqueeze(1), None)).float().mean()
+        same = (
+            (succ[:, a, 3:] == codec.decoder(episodes)._frames(td["layout"], out["achieved_goal"].unsqueeze(1), None))
+            .float()
+            .mean()
+        )
         assert same > 0.99, (a, same)
         assert torch.equal(succ[:, a, :3], batch["observation"][:, 3:])

@@ -1,4 +1,5 @@
 """The pretraining pipeline on a tiny problem: outputs, encoders, resume."""
+
 import json
 import subprocess
 import sys
@@ -15,9 +16,17 @@ from torchrl_simmetric.pretrain import run_pretraining
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(grid_size=8, num_obstacles=4, min_goal_dist=4, max_steps=30)
 TINY = [
-    "env.grid_size=8", "env.num_obstacles=4", "env.min_goal_dist=4", "env.max_steps=30",
-    "batch_size=16", "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]",
-    "analysis.num_states=2", "analysis.tsne_states=40", "log_every=5", "checkpoint_every=5",
+    "env.grid_size=8",
+    "env.num_obstacles=4",
+    "env.min_goal_dist=4",
+    "env.max_steps=30",
+    "batch_size=16",
+    "encoder.latent_dim=16",
+    "encoder.hidden_channels=[8,8,8,8,8]",
+    "analysis.num_states=2",
+    "analysis.tsne_states=40",
+    "log_every=5",
+    "checkpoint_every=5",
     "progress=false",
 ]
 
@@ -25,7 +34,9 @@ TINY = [
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("pre") / "data"
-    return collect_dataset(out, env_kwargs=ENV, num_transitions=4000, num_envs=64, frames_per_batch=1024, progress=False)
+    return collect_dataset(
+        out, env_kwargs=ENV, num_transitions=4000, num_envs=64, frames_per_batch=1024, progress=False
+    )
 
 
 def config(*overrides):
@@ -36,15 +47,35 @@ def config(*overrides):
 def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "pretrain.py"), f"out_dir={out}", "num_transitions=3000",
-         "num_envs=32", "single_step.steps=10", "multi_step.steps=10", *TINY],
-        capture_output=True, text=True, cwd=ROOT, timeout=600,
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "pretrain.py"),
+            f"out_dir={out}",
+            "num_transitions=3000",
+            "num_envs=32",
+            "single_step.steps=10",
+            "multi_step.steps=10",
+            *TINY,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert str(out) in proc.stdout
-    for name in ("config.yaml", "summary.json", "single_step_encoder.pt", "multi_step_encoder.pt",
-                 "attention.png", "attention_by_distance.png", "corridor_tsne.png", "analysis.json",
-                 "dataset/meta.json", "logs/pretrain/scalars/multi_step/loss_metric.csv"):
+    for name in (
+        "config.yaml",
+        "summary.json",
+        "single_step_encoder.pt",
+        "multi_step_encoder.pt",
+        "attention.png",
+        "attention_by_distance.png",
+        "corridor_tsne.png",
+        "analysis.json",
+        "dataset/meta.json",
+        "logs/pretrain/scalars/multi_step/loss_metric.csv",
+    ):
         assert (out / name).exists(), name
     summary = json.loads((out / "summary.json").read_text())
     assert summary["single_step"]["steps"] == 10 and summary["multi_step"]["steps"] == 10
@@ -81,8 +112,15 @@ def test_resume_continues_with_identical_state(tmp_path, dataset):
 
 
 def test_bad_input_is_refused_before_training(tmp_path, dataset):
-    run_pretraining(config(f"dataset={dataset}", "single_step.steps=2", "multi_step.steps=2",
-                           "analysis.enabled=false", f"out_dir={tmp_path / 'r'}"))
+    run_pretraining(
+        config(
+            f"dataset={dataset}",
+            "single_step.steps=2",
+            "multi_step.steps=2",
+            "analysis.enabled=false",
+            f"out_dir={tmp_path / 'r'}",
+        )
+    )
     with pytest.raises(FileExistsError, match="resume=true"):
         run_pretraining(config(f"dataset={dataset}", f"out_dir={tmp_path / 'r'}"))
     from torchrl_simmetric.data import DatasetError
@@ -143,27 +181,50 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
     module = _Quadratic()
     stage = Stage("toy", module, {"sgd": torch.optim.SGD(module.parameters(), lr=0.01)}, sample, total_steps=20)
     path = tmp_path / "toy.pt"
-    with pytest.raises(FloatingPointError, match=r"toy: loss_a became NaN or inf at step 7.*last good checkpoint \(step 5\)"):
-        train_stage(stage, device=torch.device("cpu"), checkpoint_path=path, log_every=5, checkpoint_every=5, progress=False)
+    with pytest.raises(
+        FloatingPointError, match=r"toy: loss_a became NaN or inf at step 7.*last good checkpoint \(step 5\)"
+    ):
+        train_stage(
+            stage, device=torch.device("cpu"), checkpoint_path=path, log_every=5, checkpoint_every=5, progress=False
+        )
     assert len(calls) == 10  # noticed at the next logging step, not later
     saved = torch.load(path, weights_only=False)
     assert saved["step"] == 5 and torch.isfinite(saved["loss_module"]["w"]).all()
     assert not torch.isfinite(module.w).all()  # the NaN did reach the parameters: the checkpoint is what is left
 
 
-@pytest.mark.parametrize("overrides", [
-    ["multi_step.targets=successors", "multi_step.partners.obstacle=2", "multi_step.partners.move=1",
-     "multi_step.distance_loss=log"],
-    ["multi_step.targets=coupled_walk", "multi_step.walk_steps=2", "multi_step.partners.obstacle=1",
-     "multi_step.init=small"],
-    ["multi_step.targets=same_action", "multi_step.init=psi"],
-    ["objective=fidelity"],
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [
+            "multi_step.targets=successors",
+            "multi_step.partners.obstacle=2",
+            "multi_step.partners.move=1",
+            "multi_step.distance_loss=log",
+        ],
+        [
+            "multi_step.targets=coupled_walk",
+            "multi_step.walk_steps=2",
+            "multi_step.partners.obstacle=1",
+            "multi_step.init=small",
+        ],
+        ["multi_step.targets=same_action", "multi_step.init=psi"],
+        ["objective=fidelity"],
+    ],
+)
 def test_target_modes_train_from_the_dataset(tmp_path, dataset, overrides):
     """Each target mode runs from the recipe's config on a real dataset: the batches carry what
     the mode reads, the pair terms are logged, no forward model is built without latent_model."""
-    summary = run_pretraining(config(f"dataset={dataset}", "single_step.steps=2", "multi_step.steps=5",
-                                     "analysis.enabled=false", f"out_dir={tmp_path / 'r'}", *overrides))
+    summary = run_pretraining(
+        config(
+            f"dataset={dataset}",
+            "single_step.steps=2",
+            "multi_step.steps=5",
+            "analysis.enabled=false",
+            f"out_dir={tmp_path / 'r'}",
+            *overrides,
+        )
+    )
     ms = summary["multi_step"]
     assert ms["steps"] == 5 and "loss_forward" not in ms
     for name in ("obstacle", "move"):

@@ -1,4 +1,5 @@
 """Smoke tests: the recipes run end to end with tiny Hydra overrides."""
+
 import json
 import subprocess
 import sys
@@ -18,9 +19,17 @@ def run_recipe(name, *overrides, cwd=ROOT):
 def test_collect_recipe_writes_a_loadable_dataset(tmp_path):
     out = tmp_path / "ds"
     proc = run_recipe(
-        "collect.py", "env=nav2d", "num_transitions=4000", "epsilon=0.3", f"out_dir={out}",
-        "env.grid_size=8", "env.num_obstacles=3", "env.min_goal_dist=4", "num_envs=32",
-        "progress=false", cwd=tmp_path,
+        "collect.py",
+        "env=nav2d",
+        "num_transitions=4000",
+        "epsilon=0.3",
+        f"out_dir={out}",
+        "env.grid_size=8",
+        "env.num_obstacles=3",
+        "env.min_goal_dist=4",
+        "num_envs=32",
+        "progress=false",
+        cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr
     assert str(out) in proc.stdout
@@ -40,17 +49,30 @@ def test_collect_recipe_reports_bad_input_before_work(tmp_path):
 
 
 TINY_NAV2D = ["env.grid_size=8", "env.num_obstacles=3", "env.min_goal_dist=4", "env.max_steps=20", "progress=false"]
-TINY_PRETRAIN = ["num_transitions=3000", "num_envs=32", "single_step.steps=5", "multi_step.steps=5", "batch_size=16",
-                 "encoder.latent_dim=16", "encoder.hidden_channels=[8,8,8,8,8]", "analysis.num_states=2",
-                 "analysis.tsne_states=40"]
+TINY_PRETRAIN = [
+    "num_transitions=3000",
+    "num_envs=32",
+    "single_step.steps=5",
+    "multi_step.steps=5",
+    "batch_size=16",
+    "encoder.latent_dim=16",
+    "encoder.hidden_channels=[8,8,8,8,8]",
+    "analysis.num_states=2",
+    "analysis.tsne_states=40",
+]
 
 
 def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     out = tmp_path / "rep"
     dqn = ["total_steps=80", "warmup_steps=20", "eval.every=40", "eval.episodes=4"]
     proc = run_recipe(
-        "reproduce.py", f"out_dir={out}", "seeds=[0,1]", "n_jobs=2", *TINY_NAV2D,
-        list_override("pretrain_overrides", TINY_PRETRAIN), list_override("dqn_overrides", dqn),
+        "reproduce.py",
+        f"out_dir={out}",
+        "seeds=[0,1]",
+        "n_jobs=2",
+        *TINY_NAV2D,
+        list_override("pretrain_overrides", TINY_PRETRAIN),
+        list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in ("figure2.png", "results.md", "results.json", "pretrain/multi_step_encoder.pt"):
@@ -67,8 +89,14 @@ def test_reproduce_takes_a_launcher_without_n_jobs(tmp_path):
     out = tmp_path / "rep_basic"
     dqn = ["total_steps=40", "warmup_steps=20", "eval.every=40", "eval.episodes=2"]
     proc = run_recipe(
-        "reproduce.py", f"out_dir={out}", "launcher=basic", "seeds=[0]", "inits=[none]", *TINY_NAV2D,
-        list_override("pretrain_overrides", TINY_PRETRAIN), list_override("dqn_overrides", dqn),
+        "reproduce.py",
+        f"out_dir={out}",
+        "launcher=basic",
+        "seeds=[0]",
+        "inits=[none]",
+        *TINY_NAV2D,
+        list_override("pretrain_overrides", TINY_PRETRAIN),
+        list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "hydra.launcher.n_jobs" not in proc.stdout
@@ -77,16 +105,40 @@ def test_reproduce_takes_a_launcher_without_n_jobs(tmp_path):
 
 def test_reproduce_runs_on_the_point_mass(tmp_path):
     out = tmp_path / "rep_pm"
-    pretrain = ["num_transitions=1200", "num_envs=16", "frames_per_batch=256", "single_step.steps=4",
-                "multi_step.steps=4", "batch_size=16", "encoder.latent_dim=16",
-                "encoder.hidden_channels=[8,8,8,8,8,8]", "analysis.num_states=2"]
-    dqn = ["total_steps=48", "warmup_steps=24", "eval.every=24", "eval.episodes=2", "collector.num_envs=2",
-           "collector.steps_per_batch=4"]
+    pretrain = [
+        "num_transitions=1200",
+        "num_envs=16",
+        "frames_per_batch=256",
+        "single_step.steps=4",
+        "multi_step.steps=4",
+        "batch_size=16",
+        "encoder.latent_dim=16",
+        "encoder.hidden_channels=[8,8,8,8,8,8]",
+        "analysis.num_states=2",
+    ]
+    dqn = [
+        "total_steps=48",
+        "warmup_steps=24",
+        "eval.every=24",
+        "eval.episodes=2",
+        "collector.num_envs=2",
+        "collector.steps_per_batch=4",
+    ]
     proc = run_recipe(
-        "reproduce.py", "env=point_mass", f"out_dir={out}", "seeds=[0]", "n_jobs=2", "env.grid_size=6",
-        "env.num_obstacles=3", "env.min_goal_dist=3", "env.max_steps=30", "env.image_size=24",
-        "env.view_size=4.0", "progress=false",
-        list_override("pretrain_overrides", pretrain), list_override("dqn_overrides", dqn),
+        "reproduce.py",
+        "env=point_mass",
+        f"out_dir={out}",
+        "seeds=[0]",
+        "n_jobs=2",
+        "env.grid_size=6",
+        "env.num_obstacles=3",
+        "env.min_goal_dist=3",
+        "env.max_steps=30",
+        "env.image_size=24",
+        "env.view_size=4.0",
+        "progress=false",
+        list_override("pretrain_overrides", pretrain),
+        list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in ("figure2.png", "results.md", "pretrain/figure5.png", "dqn/multi_step_0/summary.json"):

@@ -1,5 +1,6 @@
 """The target modes of RecursiveMetricLoss (successors, same_action, coupled_walk), the extra
 pair terms, and the Nav2D data that feeds them, against independent expectations."""
+
 import itertools
 
 import pytest
@@ -33,8 +34,15 @@ def tabular_batch(T, walk_actions=None):
     eye = torch.eye(num_states)
     s = torch.arange(num_states).repeat_interleave(num_actions)
     a = torch.arange(num_actions).repeat(num_states)
-    td = TensorDict({"observation": eye[s], "action": a, ("next", "observation"): eye[T[s, a]],
-                     ("successors", "observation"): eye[T[s]]}, [len(s)])
+    td = TensorDict(
+        {
+            "observation": eye[s],
+            "action": a,
+            ("next", "observation"): eye[T[s, a]],
+            ("successors", "observation"): eye[T[s]],
+        },
+        [len(s)],
+    )
     if walk_actions is not None:
         td["walk", "observation"] = walk_frames(T, s, walk_actions)
     return td
@@ -122,14 +130,17 @@ def test_coupled_walk_target_is_the_n_step_sum():
 def test_successor_targets_are_eq2_written_out():
     T, psi = tabular(seed=3)
     phi = nn.Linear(S, 4, bias=False)
-    loss = RecursiveMetricLoss(phi, None, base_encoder=psi, num_actions=A, gamma=0.5, targets="successors",
-                               action_reduction="max")
+    loss = RecursiveMetricLoss(
+        phi, None, base_encoder=psi, num_actions=A, gamma=0.5, targets="successors", action_reduction="max"
+    )
     td = tabular_batch(T)
     target = loss.target_distance(td)
     x, succ = td["observation"], td["successors", "observation"]
     for i, j in [(0, 5), (3, 3), (7, 20)]:
-        per_action = [0.5 * (psi(x[i]) - psi(x[j])).abs().sum() + 0.5 * (phi(succ[i, a]) - phi(succ[j, a])).abs().sum()
-                      for a in range(A)]
+        per_action = [
+            0.5 * (psi(x[i]) - psi(x[j])).abs().sum() + 0.5 * (phi(succ[i, a]) - phi(succ[j, a])).abs().sum()
+            for a in range(A)
+        ]
         assert torch.allclose(target[i, j], torch.stack(per_action).max(), atol=1e-5)
 
 
@@ -163,8 +174,17 @@ def test_partner_pairs_keep_their_exact_targets(targets, rows):
     torch.manual_seed(0)
     phi = nn.Linear(S, 4, bias=False)
     model = ForwardModel(4, A, hidden=8) if targets == "latent_model" else None
-    loss = RecursiveMetricLoss(phi, model, base_encoder=psi, num_actions=A, gamma=0.75, targets=targets,
-                               base_scale="batch_mean", partners={"near": 3.0}, partner_rows=rows)
+    loss = RecursiveMetricLoss(
+        phi,
+        model,
+        base_encoder=psi,
+        num_actions=A,
+        gamma=0.75,
+        targets=targets,
+        base_scale="batch_mean",
+        partners={"near": 3.0},
+        partner_rows=rows,
+    )
     walk = torch.tensor([1, 2, 0])
     td = tabular_batch(T, walk)
     partner_states = (torch.arange(len(td)) * 5 + 1) % S
@@ -179,8 +199,13 @@ def test_partner_pairs_keep_their_exact_targets(targets, rows):
         w = torch.stack([(phi(sx[:, a]) - phi(sp[:, a])).abs().sum(-1) for a in range(A)], -1)
         expected = (0.25 * c.unsqueeze(-1) + 0.75 * w).mean(-1)
     elif targets == "latent_model":
-        w = torch.stack([(model(phi(x), torch.full((len(x),), a)) - model(phi(p), torch.full((len(x),), a))).abs().sum(-1)
-                         for a in range(A)], -1)
+        w = torch.stack(
+            [
+                (model(phi(x), torch.full((len(x),), a)) - model(phi(p), torch.full((len(x),), a))).abs().sum(-1)
+                for a in range(A)
+            ],
+            -1,
+        )
         expected = (0.25 * c.unsqueeze(-1) + 0.75 * w).mean(-1)
     else:
         wx, wp = td["walk", "observation"], td["partners", "near", "walk", "observation"]
@@ -205,8 +230,14 @@ def _states_batch(T, states, like, walk):
     """A batch laid out like ``like`` (same actions) for the given states."""
     eye = torch.eye(T.shape[0])
     a = like["action"]
-    td = TensorDict({"observation": eye[states], ("next", "observation"): eye[T[states, a]],
-                     ("successors", "observation"): eye[T[states]]}, [len(states)])
+    td = TensorDict(
+        {
+            "observation": eye[states],
+            ("next", "observation"): eye[T[states, a]],
+            ("successors", "observation"): eye[T[states]],
+        },
+        [len(states)],
+    )
     td["walk", "observation"] = walk_frames(T, states, walk)
     return td
 
@@ -238,7 +269,9 @@ def test_bad_target_options_and_missing_keys_are_refused():
     td["successors", "observation"] = td["successors", "observation"][:, :2]
     with pytest.raises(ValueError, match="must be \\[B, num_actions"):
         loss(td)
-    loss = RecursiveMetricLoss(phi, None, base_encoder=psi, num_actions=A, targets="successors", partners={"obstacle": 1.0})
+    loss = RecursiveMetricLoss(
+        phi, None, base_encoder=psi, num_actions=A, targets="successors", partners={"obstacle": 1.0}
+    )
     with pytest.raises(KeyError, match="partners.*obstacle"):
         loss(tabular_batch(T))
 
@@ -247,8 +280,15 @@ def test_bad_target_options_and_missing_keys_are_refused():
 def test_relative_and_log_errors_vanish_exactly_at_the_target(distance_loss):
     T, psi = tabular(seed=6)
     phi = nn.Linear(S, 4, bias=False)
-    loss = RecursiveMetricLoss(phi, None, base_encoder=psi, num_actions=A, targets="successors",
-                               distance_loss=distance_loss, relative_floor=1e-3)
+    loss = RecursiveMetricLoss(
+        phi,
+        None,
+        base_encoder=psi,
+        num_actions=A,
+        targets="successors",
+        distance_loss=distance_loss,
+        relative_floor=1e-3,
+    )
     latent = torch.tensor([[0.0, 1.0], [2.0, 0.0]])
     assert float(loss._error(latent, latent.clone())) == 0.0
     t = torch.tensor([[0.0, 1.0], [0.01, 0.0]])
@@ -263,13 +303,21 @@ def _records(td, action):
     """Compact dataset records (as the Nav2D codec stores them) of the env states ``td``."""
     n = len(action)
     obstacles = td["observation"][:, 0] > 0
-    return TensorDict({
-        "episode": torch.arange(n), "obstacles": obstacles, "achieved_goal": td["achieved_goal"],
-        "desired_goal": td["desired_goal"], "action": action,
-        ("next", "achieved_goal"): move(obstacles, td["achieved_goal"], action),
-        ("next", "reward"): torch.zeros(n, 1), ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
-        ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool), ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
-    }, [n])
+    return TensorDict(
+        {
+            "episode": torch.arange(n),
+            "obstacles": obstacles,
+            "achieved_goal": td["achieved_goal"],
+            "desired_goal": td["desired_goal"],
+            "action": action,
+            ("next", "achieved_goal"): move(obstacles, td["achieved_goal"], action),
+            ("next", "reward"): torch.zeros(n, 1),
+            ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+            ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
+        },
+        [n],
+    )
 
 
 def _nav2d_states(n=48, seed=3):
@@ -280,7 +328,6 @@ def _nav2d_states(n=48, seed=3):
 def test_nav2d_successors_equal_the_env_step_for_every_action():
     n = 48
     _, td = _nav2d_states(n)
-    obstacles = td["observation"][:, 0] > 0
     records = _records(td, torch.zeros(n, dtype=torch.int64))
     batch = Nav2DDecoder(None, show_goal=True, successors=True)(records)
     succ = batch["successors", "observation"]
@@ -319,12 +366,17 @@ def test_nav2d_partners_and_walk():
     cur = agent
     for t, a in enumerate(acts[0].tolist()):
         cur = move(obstacles, cur, torch.full((n,), a))
-        assert torch.equal((batch["walk", "observation"][:, t, 1] > 0).flatten(1).float().argmax(-1), cur[:, 0] * 6 + cur[:, 1])
+        assert torch.equal(
+            (batch["walk", "observation"][:, t, 1] > 0).flatten(1).float().argmax(-1), cur[:, 0] * 6 + cur[:, 1]
+        )
     # partner successors / next follow the partner's own map
     p_obst = near[:, 0] > 0
-    assert torch.equal(batch["partners", "obstacle", "next", "observation"][:, 1] > 0,
-                       torch.nn.functional.one_hot(move(p_obst, agent, action)[:, 0] * 6 + move(p_obst, agent, action)[:, 1], 36)
-                       .bool().reshape(n, 6, 6))
+    assert torch.equal(
+        batch["partners", "obstacle", "next", "observation"][:, 1] > 0,
+        torch.nn.functional.one_hot(move(p_obst, agent, action)[:, 0] * 6 + move(p_obst, agent, action)[:, 1], 36)
+        .bool()
+        .reshape(n, 6, 6),
+    )
 
 
 def test_coupled_walk_trains_only_pairs_that_share_a_sequence():
@@ -345,7 +397,9 @@ def test_coupled_walk_trains_only_pairs_that_share_a_sequence():
         for j in range(len(td)):
             if i // len(a) != j // len(a):
                 continue
-            t = (1 - g) * (psi(x[i]) - psi(x[j])).abs().sum() + (1 - g) * g * (psi(steps[i, 0]) - psi(steps[j, 0])).abs().sum()
+            t = (1 - g) * (psi(x[i]) - psi(x[j])).abs().sum() + (1 - g) * g * (
+                psi(steps[i, 0]) - psi(steps[j, 0])
+            ).abs().sum()
             t = t + g**2 * (phi(steps[i, 1]) - phi(steps[j, 1])).abs().sum()
             errors.append(((phi(x[i]) - phi(x[j])).abs().sum() - t) ** 2)
     assert torch.allclose(out["loss_metric"], torch.stack(errors).mean(), atol=1e-5)
@@ -357,7 +411,6 @@ def test_coupled_walk_trains_only_pairs_that_share_a_sequence():
 def test_nav2d_walk_groups():
     n = 12
     _, td = _nav2d_states(n, seed=9)
-    obstacles = td["observation"][:, 0] > 0
     records = _records(td, torch.zeros(n, dtype=torch.int64))
     torch.manual_seed(1)
     batch = Nav2DDecoder(None, walk_steps=5, walk_groups=3, partners=("move",))(records)

@@ -1,5 +1,6 @@
 """The yardstick of phi's fidelity: phi's obstacle attention over the exact metric's, both in
 one-move units (torchrl_simmetric.analysis.exact_metric, report.yardstick_report)."""
+
 import json
 import math
 
@@ -39,10 +40,16 @@ def test_cross_block_is_the_cross_block_of_the_union_mdp():
     tx, ty = torch.randint(0, nx, (nx, actions), generator=g), torch.randint(0, ny, (ny, actions), generator=g)
     features = torch.rand(nx + ny, 4, generator=g, dtype=torch.float64)
     for reduction in ("mean", "max"):
-        union = exact_recursive_metric(torch.cat((tx, ty + nx)), torch.cdist(features, features, p=1), gamma=0.75,
-                                       action_reduction=reduction, tol=1e-13)
-        cross = exact_cross_metric(tx, ty, torch.cdist(features[:nx], features[nx:], p=1), gamma=0.75,
-                                   action_reduction=reduction, tol=1e-13)
+        union = exact_recursive_metric(
+            torch.cat((tx, ty + nx)),
+            torch.cdist(features, features, p=1),
+            gamma=0.75,
+            action_reduction=reduction,
+            tol=1e-13,
+        )
+        cross = exact_cross_metric(
+            tx, ty, torch.cdist(features[:nx], features[nx:], p=1), gamma=0.75, action_reduction=reduction, tol=1e-13
+        )
         assert torch.allclose(cross, union[:nx, nx:], rtol=1e-9, atol=1e-12)
 
 
@@ -88,8 +95,9 @@ def test_yardstick_excludes_cells_the_exact_metric_ignores():
 
     obstacles = torch.zeros(1, 5, 5, dtype=torch.bool)
     obstacles[0, :, 2] = True  # a wall: columns 3-4 are cut off from the agent at (0, 0)
-    raw = fidelity_yardstick(AgentOnly(), AgentOnly(), obstacles, torch.tensor([[0, 0]]), max_distance=8,
-                             cells_per_distance=10)
+    raw = fidelity_yardstick(
+        AgentOnly(), AgentOnly(), obstacles, torch.tensor([[0, 0]]), max_distance=8, cells_per_distance=10
+    )
     # Free cells by distance from (0, 0): columns 0-1 (reachable) and 3-4 (cut off, exact attention 0).
     assert (raw["num_cells"] + raw["excluded"]).tolist() == [2, 2, 3, 4, 3, 2, 2, 1]
     assert raw["num_cells"].tolist() == [2, 2, 2, 2, 1, 0, 0, 0]
@@ -142,7 +150,8 @@ def test_yardstick_report_carries_both_corridor_ratios():
     size = 8
     encoders = {"single_step": small_encoder(size, 0), "multi_step": small_encoder(size, 1)}
     env = {"grid_size": size, "num_obstacles": 4, "min_goal_dist": 4, "max_steps": 30}
-    record = yardstick_report(encoders, env, num_states=1, max_distance=3, cells_per_distance=1,
-                              corridor_phi={"ratio": 0.25}, progress=False)
+    record = yardstick_report(
+        encoders, env, num_states=1, max_distance=3, cells_per_distance=1, corridor_phi={"ratio": 0.25}, progress=False
+    )
     assert record["corridor"]["phi"] == 0.25 and record["corridor"]["exact"] > 0
     assert record["corridor"]["exact_detail"]["num_states"] == 1 and len(record["ratio"]) == 3

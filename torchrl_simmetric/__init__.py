@@ -1,7 +1,8 @@
 """torchrl-simmetric: controllability representations with recursive state similarity metrics."""
+
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.gym import register_gymnasium_envs
-from torchrl_simmetric.pretrain import load_encoder
+from torchrl_simmetric.modules.io import load_encoder
 
 __version__ = "0.1.0"
 

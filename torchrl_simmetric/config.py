@@ -1,10 +1,14 @@
 """Helpers shared by the Hydra recipes (config -> objects)."""
+
 from __future__ import annotations
 
 from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+
+from torchrl_simmetric.data import collect_dataset
+from torchrl_simmetric.utils import atomic_write_text
 
 __all__ = ["collect_from_config", "env_kwargs", "list_override", "open_run_dir", "resolve_device", "to_yaml"]
 
@@ -46,13 +50,9 @@ def open_run_dir(cfg: DictConfig, *, resume_needs_run: bool = False):
     ``resume=true`` on a folder that holds no run (no ``config.yaml``) is refused too."""
     from pathlib import Path
 
-    from torchrl_simmetric.utils import atomic_write_text
-
     run_dir = Path(cfg.out_dir)
     if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
-        raise FileExistsError(
-            f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir."
-        )
+        raise FileExistsError(f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir.")
     if cfg.resume and resume_needs_run and not (run_dir / "config.yaml").exists():
         raise FileNotFoundError(
             f"resume=true, but {run_dir} holds no run to continue (no config.yaml, no checkpoints): check "
@@ -67,7 +67,6 @@ def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: to
     """Collect a dataset with a recipe config's collection keys (``env``, ``num_transitions``,
     ``epsilon``, ``num_envs``, ``frames_per_batch``, ``seed``, ``progress``), recording the
     resolved config in the folder. Shared by ``recipes/collect.py`` and ``recipes/pretrain.py``."""
-    from torchrl_simmetric.data import collect_dataset
 
     return collect_dataset(
         out_dir,

@@ -3,6 +3,7 @@
 The training loop (with atomic checkpoints and resume), the greedy evaluation, and
 ``run_dqn_her`` behind ``recipes/dqn_her.py``.
 """
+
 from __future__ import annotations
 
 import os
@@ -12,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
@@ -19,14 +21,17 @@ from torchrl.data import LazyTensorStorage
 from torchrl.envs import EnvBase
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
+from torchrl.record.loggers import get_logger
 
-from torchrl_simmetric.analysis.attention import latent_spread
+from torchrl_simmetric.config import env_kwargs as kwargs_of
+from torchrl_simmetric.config import open_run_dir, resolve_device
 from torchrl_simmetric.data.dataset import CODECS
-from torchrl_simmetric.data.her import GoalReplayBuffer
+from torchrl_simmetric.data.her import HER_STRATEGIES, GoalReplayBuffer
 from torchrl_simmetric.modules import mlp
+from torchrl_simmetric.modules.io import ENCODER_KINDS, build_encoder, latent_spread, load_encoder
 from torchrl_simmetric.objectives import FusedSoftUpdate
 from torchrl_simmetric.training import autocast_context, resolve_autocast
-from torchrl_simmetric.utils import atomic_save
+from torchrl_simmetric.utils import atomic_save, atomic_write_json, atomic_write_text
 
 __all__ = ["QNetwork", "make_q_actor", "greedy_success_rate", "rescale_latent", "run_dqn_her", "train_dqn_her"]
 
@@ -46,7 +51,12 @@ class QNetwork(nn.Module):
     """
 
     def __init__(
-        self, encoder: nn.Module, num_actions: int, hidden: int = 256, autocast: str | None = None, *,
+        self,
+        encoder: nn.Module,
+        num_actions: int,
+        hidden: int = 256,
+        autocast: str | None = None,
+        *,
         latent_dim: int | None = None,
     ):
         super().__init__()
@@ -125,8 +135,10 @@ def make_q_actor(
             latent_dim = int(encoder(*(observation_spec[key].zero().unsqueeze(0) for key in in_keys)).shape[-1])
         encoder.train(training)
     return QValueActor(
-        QNetwork(encoder, int(spec.space.n), hidden, autocast=autocast, latent_dim=latent_dim), in_keys=in_keys,
-        spec=spec, action_key=env.action_key,
+        QNetwork(encoder, int(spec.space.n), hidden, autocast=autocast, latent_dim=latent_dim),
+        in_keys=in_keys,
+        spec=spec,
+        action_key=env.action_key,
     )
 
 
@@ -137,7 +149,8 @@ def rescale_latent(encoder: nn.Module, observation: torch.Tensor, target_std: fl
     ``target_std``; returns the factor.
 
     The encoder's ``scale_output_`` multiplies its last layer's weight and bias by the factor
-    (for the CoordConv encoder ReLU and max pooling commute with a positive scale), so the latent is exactly ``factor * encoder(x)``: distances
+    (for the CoordConv encoder ReLU and max pooling commute with a positive scale), so the
+    latent is exactly ``factor * encoder(x)``: distances
     between latents keep their ratios (a metric encoder stays the same metric, up to scale),
     only their size changes. A pretrained encoder whose latents barely vary (phi trained with
     ``base_scale=batch_mean`` has mean pairwise distances ~0.5 summed over 196 dimensions)
@@ -285,8 +298,12 @@ def train_dqn_her(
     )
     policy = TensorDictSequential(actor, exploration)
     rb = GoalReplayBuffer(
-        LazyTensorStorage(capacity), env_name=env_name, env_kwargs=env.constructor_kwargs, strategy=strategy,
-        her_ratio=her_ratio, device=device,
+        LazyTensorStorage(capacity),
+        env_name=env_name,
+        env_kwargs=env.constructor_kwargs,
+        strategy=strategy,
+        her_ratio=her_ratio,
+        device=device,
     )
     loss = DQNLoss(
         actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=env.action_spec_unbatched
@@ -319,18 +336,34 @@ def train_dqn_her(
     def save_checkpoint():
         if checkpoint_path is None:
             return
-        atomic_save({
-            "steps": steps, "updates_due": updates_due, "last_eval": last_eval, "last_loss": last_loss,
-            "wall_s": elapsed + time.perf_counter() - started, "recent": list(recent),
-            "returns": list(returns), "history": history, "actor": actor.state_dict(),
-            "loss": loss.state_dict(), "exploration": exploration.state_dict(),
-            "optimizer": optim.state_dict(), "buffer": rb.state_dict(), "torch_rng": torch.get_rng_state(),
-            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-        }, checkpoint_path)
+        atomic_save(
+            {
+                "steps": steps,
+                "updates_due": updates_due,
+                "last_eval": last_eval,
+                "last_loss": last_loss,
+                "wall_s": elapsed + time.perf_counter() - started,
+                "recent": list(recent),
+                "returns": list(returns),
+                "history": history,
+                "actor": actor.state_dict(),
+                "loss": loss.state_dict(),
+                "exploration": exploration.state_dict(),
+                "optimizer": optim.state_dict(),
+                "buffer": rb.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            },
+            checkpoint_path,
+        )
 
     collector = Collector(
-        env, policy, frames_per_batch=num_envs * steps_per_batch, total_frames=max(total_steps - steps, 1),
-        device=device, auto_register_policy_transforms=False,
+        env,
+        policy,
+        frames_per_batch=num_envs * steps_per_batch,
+        total_frames=max(total_steps - steps, 1),
+        device=device,
+        auto_register_policy_transforms=False,
         # The buffer numbers the episodes itself; tracking ids costs ~0.3 ms per batch of 1 env.
         track_traj_ids=False,
     )
@@ -437,14 +470,6 @@ def run_dqn_her(cfg) -> dict:
     (random, or psi / phi from a pretraining run), train, log, write ``summary.json``."""
     import json
 
-    from omegaconf import OmegaConf
-    from torchrl.record.loggers import get_logger
-
-    from torchrl_simmetric.config import env_kwargs as kwargs_of, open_run_dir, resolve_device
-    from torchrl_simmetric.data.her import HER_STRATEGIES
-    from torchrl_simmetric.pretrain import ENCODER_KINDS, build_encoder, load_encoder
-    from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
-
     # 1. Inputs, checked before any work.
     if cfg.init not in ("none", *ENCODER_KINDS):
         raise ValueError(f"init must be none, single_step or multi_step, got {cfg.init!r}.")
@@ -484,8 +509,10 @@ def run_dqn_her(cfg) -> dict:
         encoder.requires_grad_(False)
 
     run_dir = open_run_dir(cfg)
-    logger = None if cfg.logger in (None, "none", "") else get_logger(
-        cfg.logger, logger_name=str(run_dir / "logs"), experiment_name="dqn_her"
+    logger = (
+        None
+        if cfg.logger in (None, "none", "")
+        else get_logger(cfg.logger, logger_name=str(run_dir / "logs"), experiment_name="dqn_her")
     )
 
     def log(row):
@@ -498,20 +525,42 @@ def run_dqn_her(cfg) -> dict:
 
     # 2. Train.
     out = train_dqn_her(
-        encoder, env_kwargs=env_kwargs, env_name=cfg.env.name, total_steps=int(cfg.total_steps), num_envs=int(cfg.collector.num_envs),
-        steps_per_batch=int(cfg.collector.steps_per_batch), updates_per_step=float(cfg.updates_per_step),
-        batch_size=int(cfg.batch_size), autocast=autocast, lr=float(cfg.lr), gamma=float(cfg.gamma), tau=float(cfg.tau),
-        eps_init=float(cfg.exploration.eps_init), eps_end=float(cfg.exploration.eps_end),
-        eps_steps=int(cfg.exploration.eps_steps), capacity=int(cfg.buffer.capacity),
-        strategy=cfg.buffer.strategy, her_ratio=float(cfg.buffer.her_ratio),
-        warmup_steps=int(cfg.warmup_steps), eval_every=int(cfg.eval.every),
-        eval_episodes=int(cfg.eval.episodes), seed=int(cfg.seed), device=device, log=log,
-        checkpoint_path=run_dir / "checkpoint.pt", resume=bool(cfg.resume),
+        encoder,
+        env_kwargs=env_kwargs,
+        env_name=cfg.env.name,
+        total_steps=int(cfg.total_steps),
+        num_envs=int(cfg.collector.num_envs),
+        steps_per_batch=int(cfg.collector.steps_per_batch),
+        updates_per_step=float(cfg.updates_per_step),
+        batch_size=int(cfg.batch_size),
+        autocast=autocast,
+        lr=float(cfg.lr),
+        gamma=float(cfg.gamma),
+        tau=float(cfg.tau),
+        eps_init=float(cfg.exploration.eps_init),
+        eps_end=float(cfg.exploration.eps_end),
+        eps_steps=int(cfg.exploration.eps_steps),
+        capacity=int(cfg.buffer.capacity),
+        strategy=cfg.buffer.strategy,
+        her_ratio=float(cfg.buffer.her_ratio),
+        warmup_steps=int(cfg.warmup_steps),
+        eval_every=int(cfg.eval.every),
+        eval_episodes=int(cfg.eval.episodes),
+        seed=int(cfg.seed),
+        device=device,
+        log=log,
+        checkpoint_path=run_dir / "checkpoint.pt",
+        resume=bool(cfg.resume),
     )
     # 3. Summary.
     summary = {k: v for k, v in out.items() if k != "history"}
-    summary.update(init=cfg.init, encoder_path=cfg.encoder_path, finetune=bool(cfg.finetune), seed=int(cfg.seed),
-                   latent_factor=latent_factor)
+    summary.update(
+        init=cfg.init,
+        encoder_path=cfg.encoder_path,
+        finetune=bool(cfg.finetune),
+        seed=int(cfg.seed),
+        latent_factor=latent_factor,
+    )
     summary["autocast"] = {"requested": cfg.autocast, "used": autocast, "reason": autocast_reason}
     summary["config"] = OmegaConf.to_container(cfg, resolve=True)
     atomic_write_json(run_dir / "summary.json", summary)

@@ -6,6 +6,7 @@ gymnasium's ``module:id`` form imports the package itself::
     import gymnasium
     env = gymnasium.make("torchrl_simmetric:torchrl_simmetric/Nav2D-v0", grid_size=8, num_obstacles=0)
 """
+
 from __future__ import annotations
 
 from typing import Any

@@ -1,9 +1,9 @@
 """Pretraining of the single-step encoder psi and the multi-step encoder phi (paper Sec. 4,
 appendix A.2), and loading the trained encoders back."""
+
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -16,77 +16,21 @@ from torchrl.record.loggers import get_logger
 from torchrl_simmetric.config import collect_from_config, open_run_dir, resolve_device
 from torchrl_simmetric.data import load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, GaussianForwardModel, InverseDynamicsHead
+from torchrl_simmetric.modules.io import ENCODER_KINDS, build_encoder, load_encoder, save_encoder
 from torchrl_simmetric.objectives import TARGETS, FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
 from torchrl_simmetric.training import Stage, resolve_autocast, train_stage
-from torchrl_simmetric.utils import atomic_save, atomic_write_json
+from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
-    "ENCODER_KINDS", "build_encoder", "load_encoder", "multi_step_data", "multi_step_stage", "run_pretraining", "save_encoder",
+    "ENCODER_KINDS",
+    "build_encoder",
+    "load_encoder",
+    "multi_step_data",
+    "multi_step_stage",
+    "run_pretraining",
+    "save_encoder",
     "single_step_stage",
 ]
-
-ENCODER_KINDS = ("single_step", "multi_step")
-ENCODER_FORMAT = "torchrl_simmetric.encoder/1"
-
-
-def save_encoder(encoder: CoordConvEncoder, path: str | os.PathLike, *, kind: str, env: dict) -> None:
-    """Save ``encoder`` as a state dict with what rebuilds it (its config and the env's)."""
-    atomic_save(
-        {
-            "format": ENCODER_FORMAT,
-            "kind": kind,
-            "encoder_config": encoder.config,
-            "state_dict": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
-            "env": env,
-        },
-        path,
-    )
-
-
-def load_encoder(
-    run_dir: str | os.PathLike, kind: str = "multi_step", *, device: str | torch.device = "cpu"
-) -> CoordConvEncoder:
-    """The trained encoder of a pretraining run, in eval mode.
-
-    Args:
-        run_dir: the ``out_dir`` of ``recipes/pretrain.py`` (or an encoder file itself).
-        kind: ``"single_step"`` (psi) or ``"multi_step"`` (phi).
-
-    Returns:
-        an ``nn.Module`` mapping ``observation [B, 3, H, W]`` to latents ``[B, D]``; its
-        ``.env`` attribute holds the env name and constructor arguments it was trained on.
-    """
-    if kind not in ENCODER_KINDS:
-        raise ValueError(f"kind must be one of {ENCODER_KINDS}, got {kind!r}.")
-    path = Path(run_dir)
-    if path.is_dir():
-        path = path / f"{kind}_encoder.pt"
-    if not path.exists():
-        raise FileNotFoundError(
-            f"no {kind} encoder at {path}: pass the out_dir of a finished `python "
-            "recipes/pretrain.py` run (it writes single_step_encoder.pt and multi_step_encoder.pt)."
-        )
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(blob, dict) or blob.get("format") != ENCODER_FORMAT:
-        raise ValueError(f"{path} is not an encoder saved by torchrl-simmetric.")
-    encoder = CoordConvEncoder(**blob["encoder_config"])
-    encoder.load_state_dict(blob["state_dict"])
-    encoder.env = blob["env"]
-    return encoder.to(device).eval()
-
-
-def build_encoder(observation_shape, cfg: DictConfig, *, init: str | None = None) -> CoordConvEncoder:
-    """The CoordConv encoder of an ``encoder`` config group for ``observation_shape``
-    (``init`` overrides the group's fresh-weight scheme)."""
-    return CoordConvEncoder(
-        observation_shape,
-        latent_dim=int(cfg.latent_dim),
-        hidden_channels=list(cfg.hidden_channels),
-        kernel_sizes=list(cfg.kernel_sizes),
-        pool_after=list(cfg.pool_after),
-        coordinates=str(cfg.get("coordinates", "absolute")),
-        init=init or str(cfg.get("init", "kaiming")),
-    )
 
 
 def _make_logger(cfg: DictConfig, run_dir: Path):
@@ -128,7 +72,9 @@ def single_step_stage(cfg: DictConfig, psi: CoordConvEncoder, num_actions: int, 
     head = InverseDynamicsHead(psi.latent_dim, num_actions).to(device)
     forward = ForwardModel(psi.latent_dim, num_actions).to(device) if float(ss.forward_coef) > 0 else None
     loss = InverseDynamicsLoss(psi, head, forward_model=forward, forward_coef=float(ss.forward_coef))
-    return Stage("single_step", loss, {"adam": torch.optim.Adam(loss.parameters(), lr=float(ss.lr))}, sample, int(ss.steps))
+    return Stage(
+        "single_step", loss, {"adam": torch.optim.Adam(loss.parameters(), lr=float(ss.lr))}, sample, int(ss.steps)
+    )
 
 
 def multi_step_data(cfg: DictConfig) -> dict[str, Any]:
@@ -159,10 +105,19 @@ def multi_step_stage(cfg: DictConfig, phi: CoordConvEncoder, psi: nn.Module, num
         model_class = GaussianForwardModel if ms.transition == "gaussian" else ForwardModel
         forward_model = model_class(phi.latent_dim, num_actions).to(device)
     loss = RecursiveMetricLoss(
-        phi, forward_model, base_encoder=psi, num_actions=num_actions, gamma=float(ms.gamma),
-        targets=ms.targets, action_reduction=ms.action_reduction, pairs=ms.pairs,
-        distance_loss=ms.distance_loss, relative_floor=float(ms.relative_floor), transition=ms.transition,
-        base_scale=ms.base_scale, partners=_partners(ms),
+        phi,
+        forward_model,
+        base_encoder=psi,
+        num_actions=num_actions,
+        gamma=float(ms.gamma),
+        targets=ms.targets,
+        action_reduction=ms.action_reduction,
+        pairs=ms.pairs,
+        distance_loss=ms.distance_loss,
+        relative_floor=float(ms.relative_floor),
+        transition=ms.transition,
+        base_scale=ms.base_scale,
+        partners=_partners(ms),
         partner_rows=ms.get("partner_rows"),
     )
     optimizers = {"encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr))}
@@ -171,8 +126,15 @@ def multi_step_stage(cfg: DictConfig, phi: CoordConvEncoder, psi: nn.Module, num
         optimizers["forward_model"] = torch.optim.Adam(forward_model.parameters(), lr=float(ms.lr))
         if ms.reset_model_every:
             hooks.append(_model_reset(forward_model, optimizers["forward_model"], int(ms.reset_model_every)))
-    return Stage("multi_step", loss, optimizers, sample, int(ms.steps), updater=FusedSoftUpdate(loss, tau=float(ms.tau)),
-                 hooks=hooks)
+    return Stage(
+        "multi_step",
+        loss,
+        optimizers,
+        sample,
+        int(ms.steps),
+        updater=FusedSoftUpdate(loss, tau=float(ms.tau)),
+        hooks=hooks,
+    )
 
 
 @torch.no_grad()
@@ -264,12 +226,18 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
     num_actions = int(env.action_spec.space.n)
     logger = _make_logger(cfg, run_dir)
     common = dict(
-        device=device, logger=logger, log_every=int(cfg.log_every),
-        checkpoint_every=int(cfg.checkpoint_every), autocast=autocast,
-        resume=bool(cfg.resume), progress=bool(cfg.progress),
+        device=device,
+        logger=logger,
+        log_every=int(cfg.log_every),
+        checkpoint_every=int(cfg.checkpoint_every),
+        autocast=autocast,
+        resume=bool(cfg.resume),
+        progress=bool(cfg.progress),
     )
     summary: dict[str, Any] = {
-        "dataset": str(dataset_dir), "env": env_record, "device": str(device),
+        "dataset": str(dataset_dir),
+        "env": env_record,
+        "device": str(device),
         "autocast": {"requested": cfg.autocast, "used": autocast, "reason": autocast_reason},
     }
 
@@ -287,14 +255,18 @@ def run_pretraining(cfg: DictConfig) -> dict[str, Any]:
         psi = source.to(device)  # as it was built there (phi's encoder settings may differ)
         save_encoder(psi, psi_path, kind="single_step", env=env_record)
         previous = Path(ss.from_run) / "single_step_summary.json"
-        summary["single_step"] = {"from_run": str(ss.from_run),
-                                  **(json.loads(previous.read_text()) if previous.exists() else {})}
+        summary["single_step"] = {
+            "from_run": str(ss.from_run),
+            **(json.loads(previous.read_text()) if previous.exists() else {}),
+        }
     elif cfg.resume and psi_path.exists():
         psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
         summary["single_step"] = json.loads((run_dir / "single_step_summary.json").read_text())
     else:
         stage = single_step_stage(cfg, psi, num_actions, rb.sample)
-        summary["single_step"] = train_stage(stage, checkpoint_path=run_dir / "checkpoints" / "single_step.pt", **common)
+        summary["single_step"] = train_stage(
+            stage, checkpoint_path=run_dir / "checkpoints" / "single_step.pt", **common
+        )
         save_encoder(psi, psi_path, kind="single_step", env=env_record)
         atomic_write_json(run_dir / "single_step_summary.json", summary["single_step"])
 

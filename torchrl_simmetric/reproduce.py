@@ -7,6 +7,7 @@ seed as one Hydra multirun (``recipes/dqn_her.py --multirun``, the joblib launch
 ``launcher=submitit_slurm`` on a cluster), then the
 figure and the tables from the runs' histories.
 """
+
 from __future__ import annotations
 
 import os
@@ -50,10 +51,18 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
 
     # 1-2. Data and the two encoders (resumable: a finished stage is skipped).
     if not (pretrain_dir / "summary.json").exists():
-        _run([sys.executable, str(RECIPES / "pretrain.py"), *common, f"seed={cfg.seed}",
-              f"out_dir={pretrain_dir}", f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
-              f"progress={cfg.progress}",
-              *list(cfg.pretrain_overrides)])
+        _run(
+            [
+                sys.executable,
+                str(RECIPES / "pretrain.py"),
+                *common,
+                f"seed={cfg.seed}",
+                f"out_dir={pretrain_dir}",
+                f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
+                f"progress={cfg.progress}",
+                *list(cfg.pretrain_overrides),
+            ]
+        )
 
     # 3. DQN+HER for every init x seed, one Hydra multirun (resume=true: rerunning the command
     # continues killed runs from their checkpoints and only re-summarises finished ones).
@@ -63,11 +72,25 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
     # joblib runs n_jobs here, each with its share of the cores; another launcher (a cluster's
     # submitit_slurm) takes its own options through dqn_overrides.
     local = cfg.launcher == "joblib"
-    _run([sys.executable, str(RECIPES / "dqn_her.py"), "--multirun", f"hydra/launcher={cfg.launcher}",
-          *([f"hydra.launcher.n_jobs={cfg.n_jobs}"] if local else []), f"hydra.sweep.dir={root / '.hydra_sweep'}",
-          *common, f"init={inits}", f"seed={seeds}", f"encoder_path={pretrain_dir}",
-          f"out_dir={sweep}/${{init}}_${{seed}}", "resume=true", "progress=false", *list(cfg.dqn_overrides)],
-         threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)) if local else None)
+    _run(
+        [
+            sys.executable,
+            str(RECIPES / "dqn_her.py"),
+            "--multirun",
+            f"hydra/launcher={cfg.launcher}",
+            *([f"hydra.launcher.n_jobs={cfg.n_jobs}"] if local else []),
+            f"hydra.sweep.dir={root / '.hydra_sweep'}",
+            *common,
+            f"init={inits}",
+            f"seed={seeds}",
+            f"encoder_path={pretrain_dir}",
+            f"out_dir={sweep}/${{init}}_${{seed}}",
+            "resume=true",
+            "progress=false",
+            *list(cfg.dqn_overrides),
+        ],
+        threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)) if local else None,
+    )
 
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)

@@ -5,14 +5,15 @@ optimisers each driven by its own loss term, an optional TorchRL target updater,
 logging through a TorchRL logger, a progress bar, and atomic checkpoints that resume with the
 exact optimiser and RNG state.
 """
+
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -200,8 +201,12 @@ def train_stage(
         start_step, metrics = int(state["step"]), dict(state["metrics"])
 
     bar = tqdm(
-        total=stage.total_steps, initial=start_step, desc=stage.name, unit="step",
-        disable=not progress, dynamic_ncols=True,
+        total=stage.total_steps,
+        initial=start_step,
+        desc=stage.name,
+        unit="step",
+        disable=not progress,
+        dynamic_ncols=True,
     )
     # Everything a step records stays on the device: the sums of the outputs, and the first
     # step whose loss terms were not finite (0: none yet) with the terms that were not. The
@@ -220,10 +225,14 @@ def train_stage(
         if bad_step:
             names = [key for key, bad in zip(loss_keys, bad_terms.tolist()) if bad]
             if last_saved is not None:
-                kept = (f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}. Lower the "
-                        "learning rate or turn autocast off; resume=true continues from it")
+                kept = (
+                    f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}. Lower the "
+                    "learning rate or turn autocast off; resume=true continues from it"
+                )
             else:
-                kept = "no checkpoint had been written yet. Lower the learning rate or turn autocast off and start again"
+                kept = (
+                    "no checkpoint had been written yet. Lower the learning rate or turn autocast off and start again"
+                )
             raise FloatingPointError(
                 f"{stage.name}: {', '.join(names)} became NaN or inf at step {bad_step}; training stopped and {kept}."
             )

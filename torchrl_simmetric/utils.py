@@ -1,4 +1,5 @@
 """Small shared helpers: atomic file writes."""
+
 from __future__ import annotations
 
 import json

@@ -1,6 +1,7 @@
 """Analysis: obstacle attention (Fig. 3), the corridor t-SNE (Fig. 4), attention by direction
 of motion in the point mass (Fig. 5), and exact metrics on tabular MDPs (an oracle for the
 losses) and the yardstick of phi's fidelity to them."""
+
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio
 from torchrl_simmetric.analysis.exact_metric import (

@@ -1,17 +1,21 @@
 """Obstacle attention (paper Fig. 3): how much a representation changes when an obstacle is
 placed at each cell."""
+
 from __future__ import annotations
 
 import torch
 from torch import nn
 
 from torchrl_simmetric.envs.grid import render_observation
+from torchrl_simmetric.modules.io import latent_spread
 
 __all__ = ["encode", "latent_spread", "obstacle_attention", "attention_by_distance"]
 
 
 @torch.no_grad()
-def encode(encoder: nn.Module, observations: torch.Tensor, *, batch_size: int = 2048, autocast: bool = True) -> torch.Tensor:
+def encode(
+    encoder: nn.Module, observations: torch.Tensor, *, batch_size: int = 2048, autocast: bool = True
+) -> torch.Tensor:
     """Latents of ``observations`` in chunks, in float32 (bf16 autocast on the way)."""
     device = next(encoder.parameters()).device
     out = []
@@ -19,19 +23,6 @@ def encode(encoder: nn.Module, observations: torch.Tensor, *, batch_size: int = 
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
             out.append(encoder(chunk.to(device)).float())
     return torch.cat(out)
-
-
-@torch.no_grad()
-def latent_spread(encoder: nn.Module, observations: torch.Tensor) -> float:
-    """How much a representation varies at all: the standard deviation of each latent
-    dimension across ``observations`` (a batch), averaged over the dimensions (float32).
-
-    A fresh Q head on top of an encoder whose latents barely vary sees nearly constant inputs;
-    ``recipes/dqn_her.py latent_scale=unit`` rescales a pretrained encoder so this is 1
-    (:func:`torchrl_simmetric.dqn.rescale_latent`).
-    """
-    device = next(encoder.parameters()).device
-    return float(encoder(observations.to(device)).float().std(0).mean())
 
 
 @torch.no_grad()
@@ -78,7 +69,9 @@ def obstacle_attention(
     return attention.masked_fill(excluded, float("nan")).reshape(n, height, width)
 
 
-def attention_by_distance(attention: torch.Tensor, agent: torch.Tensor, max_distance: int | None = None) -> torch.Tensor:
+def attention_by_distance(
+    attention: torch.Tensor, agent: torch.Tensor, max_distance: int | None = None
+) -> torch.Tensor:
     """Mean attention over states and cells at each L1 distance ``d`` from the agent:
     ``[max_distance + 1]`` (NaN where no cell lies at that distance; index 0 is the agent)."""
     n, height, width = attention.shape

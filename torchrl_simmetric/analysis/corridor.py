@@ -1,5 +1,6 @@
 """The corridor analysis (paper Fig. 4): do representations ignore obstacles the agent can never
 reach, and separate partly from fully blocked corridors?"""
+
 from __future__ import annotations
 
 import torch
@@ -18,8 +19,12 @@ def corridor_states(num_states: int, *, grid_size: int = 20, num_obstacles: int 
     corridor state as :meth:`CorridorLayout.block_distance` (-1 clear, 0 fully blocked, k > 0
     partly blocked k cells ahead)."""
     env = Nav2DEnv(
-        grid_size=grid_size, num_obstacles=num_obstacles, min_goal_dist=1, layout="corridor",
-        batch_size=(num_states,), seed=seed,
+        grid_size=grid_size,
+        num_obstacles=num_obstacles,
+        min_goal_dist=1,
+        layout="corridor",
+        batch_size=(num_states,),
+        seed=seed,
     )
     td = env.reset()
     obstacles = td["observation"][:, 0] > 0
@@ -36,8 +41,16 @@ def corridor_structure(size: int) -> torch.Tensor:
 
 @torch.no_grad()
 def exact_corridor_ratio(
-    base_encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *,
-    max_states: int = 4, cells: int = 4, gamma: float = 0.75, action_reduction: str = "mean", seed: int = 0,
+    base_encoder: nn.Module,
+    obstacles: torch.Tensor,
+    agent: torch.Tensor,
+    block: torch.Tensor,
+    *,
+    max_states: int = 4,
+    cells: int = 4,
+    gamma: float = 0.75,
+    action_reduction: str = "mean",
+    seed: int = 0,
 ) -> dict:
     """The outside / blocking ratio of :func:`corridor_distances` for the exact metric of eq. 2
     built on ``base_encoder`` (:func:`~torchrl_simmetric.analysis.exact_obstacle_attention`), in
@@ -54,16 +67,27 @@ def exact_corridor_ratio(
         corridor = torch.stack((torch.full((last - first,), row), torch.arange(first + 1, last + 1)), -1)
         for pool, out in ((free_outside, outside), (corridor, inside)):
             pick = pool[torch.randperm(len(pool), generator=gen)[:cells]]
-            out += exact_obstacle_attention(base_encoder, obstacles[i], agent[i], pick, gamma=gamma,
-                                            action_reduction=action_reduction).tolist()
+            out += exact_obstacle_attention(
+                base_encoder, obstacles[i], agent[i], pick, gamma=gamma, action_reduction=action_reduction
+            ).tolist()
     outside_mean, blocking = sum(outside) / len(outside), sum(inside) / len(inside)
-    return {"outside": outside_mean, "blocking": blocking, "ratio": outside_mean / max(blocking, 1e-12),
-            "num_states": len(clear), "cells_per_state": cells}
+    return {
+        "outside": outside_mean,
+        "blocking": blocking,
+        "ratio": outside_mean / max(blocking, 1e-12),
+        "num_states": len(clear),
+        "cells_per_state": cells,
+    }
 
 
 @torch.no_grad()
 def corridor_distances(
-    encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, block: torch.Tensor, *, max_states: int = 48,
+    encoder: nn.Module,
+    obstacles: torch.Tensor,
+    agent: torch.Tensor,
+    block: torch.Tensor,
+    *,
+    max_states: int = 48,
     autocast: bool = True,
 ) -> dict:
     """How much single obstacles outside and inside the corridor move a representation.

@@ -1,4 +1,5 @@
 """Learning curves over seeds (paper Fig. 2): mean with one standard error, and the table."""
+
 from __future__ import annotations
 
 import json

@@ -1,5 +1,6 @@
 """Exact recursive state similarity metrics on small deterministic tabular MDPs (an oracle),
 and the yardstick of a trained phi's fidelity to it in Nav2D."""
+
 from __future__ import annotations
 
 import math
@@ -59,8 +60,9 @@ def exact_cross_metric(
         raise ValueError(f"gamma must lie in [0, 1), got {gamma}.")
     (sx, num_actions), sy = next_x.shape, next_y.shape[0]
     if next_y.shape[1] != num_actions:
-        raise ValueError(f"next_x and next_y need the same actions, got {tuple(next_x.shape)} and "
-                         f"{tuple(next_y.shape)}.")
+        raise ValueError(
+            f"next_x and next_y need the same actions, got {tuple(next_x.shape)} and {tuple(next_y.shape)}."
+        )
     c = base_distance.double()
     if c.dim() == 2:
         c = c.unsqueeze(-1)  # the same C for every action
@@ -77,8 +79,10 @@ def exact_cross_metric(
 
         size = sx * sy
         flat = nxt.reshape(size, num_actions).numpy()
-        step = csr_matrix((np.full(flat.size, gamma / num_actions), flat.ravel(),
-                           np.arange(0, flat.size + 1, num_actions)), shape=(size, size))
+        step = csr_matrix(
+            (np.full(flat.size, gamma / num_actions), flat.ravel(), np.arange(0, flat.size + 1, num_actions)),
+            shape=(size, size),
+        )
         const, d = ((1.0 - gamma) * c[..., 0]).flatten().numpy(), d.numpy()
         for _ in range(max_iter):
             new = const + step @ d
@@ -125,8 +129,15 @@ def exact_recursive_metric(
     num_states = next_state.shape[0]
     if base_distance.shape[:2] != (num_states, num_states) or base_distance.dim() not in (2, 3):
         raise ValueError(f"base_distance must be [S, S] or [S, S, A], got {tuple(base_distance.shape)}.")
-    return exact_cross_metric(next_state, next_state, base_distance, gamma=gamma,
-                              action_reduction=action_reduction, tol=tol, max_iter=max_iter)
+    return exact_cross_metric(
+        next_state,
+        next_state,
+        base_distance,
+        gamma=gamma,
+        action_reduction=action_reduction,
+        tol=tol,
+        max_iter=max_iter,
+    )
 
 
 def _agent_mdp(obstacles: torch.Tensor, agent: torch.Tensor):
@@ -152,8 +163,9 @@ def _with_obstacle(obstacles: torch.Tensor, cell) -> torch.Tensor:
 
 
 @torch.no_grad()
-def _cross_attention(base_encoder: nn.Module, obstacles, agent, cells, *, gamma, action_reduction, tol,
-                     batch_size: int = 2048, base=None):
+def _cross_attention(
+    base_encoder: nn.Module, obstacles, agent, cells, *, gamma, action_reduction, tol, batch_size: int = 2048, base=None
+):
     """The exact fixed point between ``(obstacles, agent)`` and the same state with one more
     obstacle at each of ``cells``, from the cross blocks alone (:func:`exact_cross_metric`)
     on the cells the agent can reach in each map (pairs never leave them).
@@ -163,8 +175,16 @@ def _cross_attention(base_encoder: nn.Module, obstacles, agent, cells, *, gamma,
     """
     if base is None:
         mdp = _agent_mdp(obstacles, agent)
-        z = encode(base_encoder, render_observation(obstacles.expand(len(mdp[0]), *obstacles.shape), mdp[0], None),
-                   batch_size=batch_size, autocast=False).cpu().double()
+        z = (
+            encode(
+                base_encoder,
+                render_observation(obstacles.expand(len(mdp[0]), *obstacles.shape), mdp[0], None),
+                batch_size=batch_size,
+                autocast=False,
+            )
+            .cpu()
+            .double()
+        )
         base = (mdp, z, None)
     (_, next_x, start_x, _), z_x, d_x = base
     maps = [_with_obstacle(obstacles, cell) for cell in cells.tolist()]
@@ -179,8 +199,15 @@ def _cross_attention(base_encoder: nn.Module, obstacles, agent, cells, *, gamma,
         init = None
         if d_x is not None:  # the changed map's cells are a subset of the unchanged one's
             init = d_x[:, base[0][3][cells_y[:, 0] * obstacles.shape[1] + cells_y[:, 1]]]
-        d = exact_cross_metric(next_x, next_y, c, gamma=gamma, action_reduction=action_reduction,
-                               tol=tol * float(c.max().clamp_min(1e-12)), init=init)
+        d = exact_cross_metric(
+            next_x,
+            next_y,
+            c,
+            gamma=gamma,
+            action_reduction=action_reduction,
+            tol=tol * float(c.max().clamp_min(1e-12)),
+            init=init,
+        )
         exact[k] = d[start_x, start_y]
         z_added.append(z_y[start_y])
     return exact, torch.stack(z_added) if z_added else z_x[:0]
@@ -225,8 +252,9 @@ def exact_obstacle_attention(
     """
     obstacles, agent, cells = obstacles.cpu(), agent.cpu(), cells.cpu()  # the tabular MDP is solved on the CPU
     if solver == "cross":
-        return _cross_attention(base_encoder, obstacles, agent, cells, gamma=gamma,
-                                action_reduction=action_reduction, tol=tol)[0]
+        return _cross_attention(
+            base_encoder, obstacles, agent, cells, gamma=gamma, action_reduction=action_reduction, tol=tol
+        )[0]
     if solver != "full":
         raise ValueError(f"solver must be 'cross' or 'full', got {solver!r}.")
     height, width = obstacles.shape
@@ -244,8 +272,13 @@ def exact_obstacle_attention(
         next_state[n:] += n
         z = encode(base_encoder, render_observation(per_state, where, None), autocast=False).double().cpu()
         base = torch.cdist(z, z, p=1)
-        d = exact_recursive_metric(next_state, base, gamma=gamma, action_reduction=action_reduction,
-                                   tol=tol * float(base.max().clamp_min(1e-12)))
+        d = exact_recursive_metric(
+            next_state,
+            base,
+            gamma=gamma,
+            action_reduction=action_reduction,
+            tol=tol * float(base.max().clamp_min(1e-12)),
+        )
         out[k] = d[start, n + start]
     return out
 
@@ -331,28 +364,58 @@ def fidelity_yardstick(
 
         # psi on map M and its fixed point (the unit, and a warm start for the cross solves).
         mdp = _agent_mdp(grid, where)
-        z_m = encode(base_encoder, render_observation(grid.expand(len(mdp[0]), height, width), mdp[0], None),
-                     batch_size=batch_size, autocast=False).cpu().double()
+        z_m = (
+            encode(
+                base_encoder,
+                render_observation(grid.expand(len(mdp[0]), height, width), mdp[0], None),
+                batch_size=batch_size,
+                autocast=False,
+            )
+            .cpu()
+            .double()
+        )
         c_m = torch.cdist(z_m, z_m, p=1)
-        d_m = exact_cross_metric(mdp[1], mdp[1], c_m, gamma=gamma, action_reduction=action_reduction,
-                                 tol=tol * float(c_m.max().clamp_min(1e-12)))
+        d_m = exact_cross_metric(
+            mdp[1],
+            mdp[1],
+            c_m,
+            gamma=gamma,
+            action_reduction=action_reduction,
+            tol=tol * float(c_m.max().clamp_min(1e-12)),
+        )
         near = mdp[3][neighbours[:, 0] * width + neighbours[:, 1]]
         unit_exact = float(d_m[mdp[2], near].mean())
         unit_psi = float(c_m[mdp[2], near].mean())
-        exact, z_added = _cross_attention(base_encoder, grid, where, cells, gamma=gamma,
-                                          action_reduction=action_reduction, tol=tol, batch_size=batch_size,
-                                          base=(mdp, z_m, d_m))
+        exact, z_added = _cross_attention(
+            base_encoder,
+            grid,
+            where,
+            cells,
+            gamma=gamma,
+            action_reduction=action_reduction,
+            tol=tol,
+            batch_size=batch_size,
+            base=(mdp, z_m, d_m),
+        )
         psi_att = (z_added - z_m[mdp[2]]).abs().sum(-1)
 
         # phi: the state, its one-move neighbours and the changed states, in one float32 pass.
-        views = torch.cat((render_observation(grid.expand(1 + len(neighbours), height, width),
-                                              torch.cat((where.view(1, 2), neighbours)), None),
-                           render_observation(torch.stack([_with_obstacle(grid, c) for c in cells.tolist()])
-                                              if len(cells) else grid[:0], where.expand(len(cells), 2), None)))
+        views = torch.cat(
+            (
+                render_observation(
+                    grid.expand(1 + len(neighbours), height, width), torch.cat((where.view(1, 2), neighbours)), None
+                ),
+                render_observation(
+                    torch.stack([_with_obstacle(grid, c) for c in cells.tolist()]) if len(cells) else grid[:0],
+                    where.expand(len(cells), 2),
+                    None,
+                ),
+            )
+        )
         z_phi = encode(encoder, views, batch_size=batch_size, autocast=False).cpu().double()
         gaps = (z_phi[1:] - z_phi[0]).abs().sum(-1)
         unit_phi = float(gaps[: len(neighbours)].mean())
-        phi_att = gaps[len(neighbours):]
+        phi_att = gaps[len(neighbours) :]
         units[i] = torch.tensor([unit_exact, unit_phi, unit_psi], dtype=torch.float64)
 
         valid = exact > 1e-6 * unit_exact
@@ -362,8 +425,14 @@ def fidelity_yardstick(
             sums = torch.zeros(max_distance, dtype=torch.float64).index_add_(0, ring[valid], att[valid] / unit)
             counts = torch.bincount(ring[valid], minlength=max_distance)
             rel[key][i] = (sums / counts).masked_fill(counts == 0, math.nan)
-    return {"exact_rel": rel["exact"], "phi_rel": rel["phi"], "psi_rel": rel["psi"],
-            "num_cells": num_cells, "excluded": excluded, "units": units}
+    return {
+        "exact_rel": rel["exact"],
+        "phi_rel": rel["phi"],
+        "psi_rel": rel["psi"],
+        "num_cells": num_cells,
+        "excluded": excluded,
+        "units": units,
+    }
 
 
 def _geometric_mean(values: torch.Tensor, floor: float) -> float:
@@ -402,8 +471,9 @@ def summarise_yardstick(
     """
     exact_rel, phi_rel = exact_rel.double(), phi_rel.double()
     both = ~(exact_rel.isnan() | phi_rel.isnan())
-    ratio = torch.where(both, phi_rel.clamp_min(floor) / exact_rel.clamp_min(floor),
-                        torch.tensor(math.nan, dtype=torch.float64))
+    ratio = torch.where(
+        both, phi_rel.clamp_min(floor) / exact_rel.clamp_min(floor), torch.tensor(math.nan, dtype=torch.float64)
+    )
     series = {"ratio": ratio, "exact_rel": exact_rel, "phi_rel": phi_rel}
     if psi_rel is not None:
         series["psi_rel"] = psi_rel.double()
@@ -411,8 +481,11 @@ def summarise_yardstick(
     out: dict = {k: [None if math.isnan(x) else x for x in v] for k, v in per_distance.items()}
     out["states_per_distance"] = both.sum(0).tolist()
     lo, hi = headline
-    logs = [(abs(math.log2(r)), j + 1) for j, r in enumerate(per_distance["ratio"])
-            if lo <= j + 1 <= hi and not math.isnan(r)]
+    logs = [
+        (abs(math.log2(r)), j + 1)
+        for j, r in enumerate(per_distance["ratio"])
+        if lo <= j + 1 <= hi and not math.isnan(r)
+    ]
     worst = max(logs, default=(math.nan, None))
     out["worst_abs_log2"] = None if math.isnan(worst[0]) else worst[0]
     out["worst_distance"] = worst[1]
@@ -422,6 +495,7 @@ def summarise_yardstick(
         values = per_distance[f"{kind}_rel"]
         far_values = [v for j, v in enumerate(values) if far[0] <= j + 1 <= far[1] and not math.isnan(v)]
         ok = far_values and len(values) and not math.isnan(values[0]) and values[0] > 0
-        out[f"{kind}_far_near"] = (math.exp(sum(math.log(max(v, floor)) for v in far_values) / len(far_values))
-                                   / values[0]) if ok else None
+        out[f"{kind}_far_near"] = (
+            (math.exp(sum(math.log(max(v, floor)) for v in far_values) / len(far_values)) / values[0]) if ok else None
+        )
     return out

@@ -1,5 +1,6 @@
 """Obstacle attention in the Egocentric Point Mass by the agent's direction of motion (paper
 Fig. 5): does a representation attend to the obstacles the agent is moving towards?"""
+
 from __future__ import annotations
 
 import math
@@ -10,8 +11,14 @@ from torch import nn
 from torchrl_simmetric.analysis.attention import encode
 from torchrl_simmetric.envs.point_mass import render_egocentric
 
-__all__ = ["DIRECTIONS", "egocentric_attention", "motion_direction", "attention_by_motion", "towards_share",
-           "plot_figure5"]
+__all__ = [
+    "DIRECTIONS",
+    "egocentric_attention",
+    "motion_direction",
+    "attention_by_motion",
+    "towards_share",
+    "plot_figure5",
+]
 
 #: Velocity groups of Fig. 5, as (row, col) unit directions (image up = row decreasing).
 DIRECTIONS = {"up": (-1.0, 0.0), "down": (1.0, 0.0), "left": (0.0, -1.0), "right": (0.0, 1.0)}
@@ -62,8 +69,14 @@ def egocentric_attention(
 
     def frames(obst, positions):  # [M, G, G], [M, k, 2] -> [M, 3 k, S, S]
         m = obst.shape[0]
-        out = render_egocentric(obst.repeat_interleave(k, 0), positions.reshape(m * k, 2), None,
-                                image_size=image_size, view_size=view_size, agent_radius=agent_radius)
+        out = render_egocentric(
+            obst.repeat_interleave(k, 0),
+            positions.reshape(m * k, 2),
+            None,
+            image_size=image_size,
+            view_size=view_size,
+            agent_radius=agent_radius,
+        )
         return out.reshape(m, 3 * k, image_size, image_size)
 
     z0 = encode(encoder, frames(obstacles, frame_positions), batch_size=batch_size)
@@ -85,9 +98,12 @@ def egocentric_attention(
         grid = offset[cells].round().long() + radius
         inside = ((grid >= 0) & (grid < width)).all(-1)
         sums = torch.zeros(width * width).index_add_(0, (grid[inside, 0] * width + grid[inside, 1]), change[inside])
-        counts = torch.zeros(width * width).index_add_(0, (grid[inside, 0] * width + grid[inside, 1]),
-                                                        torch.ones(int(inside.sum())))
-        out[i] = torch.where(counts > 0, sums / counts.clamp_min(1), torch.full_like(sums, float("nan"))).view(width, width)
+        counts = torch.zeros(width * width).index_add_(
+            0, (grid[inside, 0] * width + grid[inside, 1]), torch.ones(int(inside.sum()))
+        )
+        out[i] = torch.where(counts > 0, sums / counts.clamp_min(1), torch.full_like(sums, float("nan"))).view(
+            width, width
+        )
     return out
 
 
@@ -135,8 +151,9 @@ def plot_figure5(maps: dict[str, dict], path, title: str | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(maps), len(DIRECTIONS), figsize=(2.6 * len(DIRECTIONS), 2.6 * len(maps)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(maps), len(DIRECTIONS), figsize=(2.6 * len(DIRECTIONS), 2.6 * len(maps)), squeeze=False
+    )
     for row, (encoder, groups) in enumerate(maps.items()):
         for col, name in enumerate(DIRECTIONS):
             ax = axes[row, col]

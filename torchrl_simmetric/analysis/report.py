@@ -7,6 +7,7 @@ mass. Also a command line::
 Nav2D runs also get the yardstick of phi's fidelity (:func:`yardstick_report`): phi's obstacle
 attention over that of the exact metric it is trained towards.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,15 +26,29 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
 from torchrl_simmetric.analysis.exact_metric import fidelity_yardstick, summarise_yardstick  # noqa: E402
-from torchrl_simmetric.envs import Nav2DEnv  # noqa: E402
+from torchrl_simmetric.analysis.point_mass import (  # noqa: E402
+    attention_by_motion,
+    egocentric_attention,
+    plot_figure5,
+    towards_share,
+)
+from torchrl_simmetric.data import make_expert_policy  # noqa: E402
+from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
+from torchrl_simmetric.modules.io import ENCODER_KINDS, load_encoder  # noqa: E402
 from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
 
 __all__ = ["analyse_point_mass_run", "analyse_run", "attention_table", "main", "yardstick_report", "yardstick_table"]
 
 NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
-DEFAULTS = {"num_states": 64, "tsne_states": 600, "max_distance": 8, "seed": 123, "exact_states": 8,
-            "exact_cells_per_distance": 4}
+DEFAULTS = {
+    "num_states": 64,
+    "tsne_states": 600,
+    "max_distance": 8,
+    "seed": 123,
+    "exact_states": 8,
+    "exact_cells_per_distance": 4,
+}
 
 
 def _save(fig, path: Path) -> None:
@@ -112,14 +127,17 @@ def _latent_spread(encoders: dict, observations: torch.Tensor, progress: bool) -
     the DQN sees them)."""
     spread = {kind: latent_spread(enc, observations) for kind, enc in encoders.items()}
     if progress:
-        print("Latent spread (std of each latent dimension over the states, mean over dimensions): "
-              + ", ".join(f"{NAMES[k]} {v:.3g}" for k, v in spread.items())
-              + " (recipes/dqn_her.py latent_scale=unit rescales to 1)")
+        print(
+            "Latent spread (std of each latent dimension over the states, mean over dimensions): "
+            + ", ".join(f"{NAMES[k]} {v:.3g}" for k, v in spread.items())
+            + " (recipes/dqn_her.py latent_scale=unit rescales to 1)"
+        )
     return spread
 
 
 def yardstick_table(summary: dict, num_cells, excluded) -> str:
     """The per-distance numbers of :func:`summarise_yardstick` (markdown)."""
+
     def fmt(v, spec=".3g"):
         return "-" if v is None else format(v, spec)
 
@@ -130,9 +148,19 @@ def yardstick_table(summary: dict, num_cells, excluded) -> str:
     return "\n".join(lines)
 
 
-def yardstick_report(encoders: dict, env_kwargs: dict, *, num_states: int, max_distance: int = 8,
-                     cells_per_distance: int = 4, gamma: float = 0.75, action_reduction: str = "mean",
-                     seed: int = 123, corridor_phi: dict | None = None, progress: bool = True) -> dict:
+def yardstick_report(
+    encoders: dict,
+    env_kwargs: dict,
+    *,
+    num_states: int,
+    max_distance: int = 8,
+    cells_per_distance: int = 4,
+    gamma: float = 0.75,
+    action_reduction: str = "mean",
+    seed: int = 123,
+    corridor_phi: dict | None = None,
+    progress: bool = True,
+) -> dict:
     """The yardstick of phi's fidelity: its obstacle attention over that of the exact fixed
     point of eq. 2 on psi, both in units of a one-cell move of the agent
     (:func:`fidelity_yardstick`, :func:`summarise_yardstick`), in ``num_states`` random Nav2D
@@ -143,17 +171,32 @@ def yardstick_report(encoders: dict, env_kwargs: dict, *, num_states: int, max_d
     psi, phi = encoders["single_step"], encoders["multi_step"]
     env = Nav2DEnv(**env_kwargs, batch_size=(num_states,), seed=seed)
     td = env.reset()
-    raw = fidelity_yardstick(psi, phi, td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"],
-                             max_distance=max_distance, cells_per_distance=cells_per_distance, gamma=gamma,
-                             action_reduction=action_reduction, seed=seed)
+    raw = fidelity_yardstick(
+        psi,
+        phi,
+        td["observation"][:, 0] > 0,
+        td["achieved_goal"],
+        td["desired_goal"],
+        max_distance=max_distance,
+        cells_per_distance=cells_per_distance,
+        gamma=gamma,
+        action_reduction=action_reduction,
+        seed=seed,
+    )
     summary = summarise_yardstick(raw["exact_rel"], raw["phi_rel"], raw["psi_rel"])
     record = {
-        "num_states": num_states, "cells_per_distance": cells_per_distance, "gamma": gamma,
-        "action_reduction": action_reduction, "distances": list(range(1, max_distance + 1)),
+        "num_states": num_states,
+        "cells_per_distance": cells_per_distance,
+        "gamma": gamma,
+        "action_reduction": action_reduction,
+        "distances": list(range(1, max_distance + 1)),
         **summary,
-        "num_cells": raw["num_cells"].tolist(), "excluded": raw["excluded"].tolist(),
-        "per_state": {k: [[None if math.isnan(v) else v for v in row] for row in raw[k].tolist()]
-                      for k in ("exact_rel", "phi_rel", "psi_rel")},
+        "num_cells": raw["num_cells"].tolist(),
+        "excluded": raw["excluded"].tolist(),
+        "per_state": {
+            k: [[None if math.isnan(v) else v for v in row] for row in raw[k].tolist()]
+            for k in ("exact_rel", "phi_rel", "psi_rel")
+        },
     }
     size = int(env_kwargs["grid_size"])
     corridor = {"phi": None if corridor_phi is None else corridor_phi["ratio"], "exact": None}
@@ -161,26 +204,38 @@ def yardstick_report(encoders: dict, env_kwargs: dict, *, num_states: int, max_d
         obstacles_c, agent_c, block = corridor_states(
             64, grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]), seed=seed
         )
-        exact = exact_corridor_ratio(psi, obstacles_c, agent_c, block, max_states=min(4, num_states), gamma=gamma,
-                                     action_reduction=action_reduction)
+        exact = exact_corridor_ratio(
+            psi,
+            obstacles_c,
+            agent_c,
+            block,
+            max_states=min(4, num_states),
+            gamma=gamma,
+            action_reduction=action_reduction,
+        )
         corridor.update(exact=exact["ratio"], exact_detail=exact)
     record["corridor"] = corridor
     record["seconds"] = round(time.perf_counter() - started, 1)
     record["table"] = yardstick_table(summary, raw["num_cells"], raw["excluded"])
     if progress:
+
         def fmt(v, spec=".3g"):
             return "n/a" if v is None else format(v, spec)
 
-        print(f"Yardstick of phi's fidelity: obstacle attention of phi and of the exact metric on psi (eq. 2, "
-              f"gamma={gamma}, {action_reduction}), each in units of its distance to the same state with the agent "
-              f"moved one cell; geometric means over {num_states} states, up to {cells_per_distance} cells per "
-              "distance (excluded: exact attention ~0):")
+        print(
+            f"Yardstick of phi's fidelity: obstacle attention of phi and of the exact metric on psi (eq. 2, "
+            f"gamma={gamma}, {action_reduction}), each in units of its distance to the same state with the agent "
+            f"moved one cell; geometric means over {num_states} states, up to {cells_per_distance} cells per "
+            "distance (excluded: exact attention ~0):"
+        )
         print(record["table"])
-        print(f"worst |log2(phi/exact)| over L1 1-6: {fmt(summary['worst_abs_log2'], '.3f')} (at L1 "
-              f"{summary['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
-              f"{fmt(corridor['phi'])}, exact {fmt(corridor['exact'])} | far/near (L1 6-8 / L1 1): phi "
-              f"{fmt(summary['phi_far_near'])} (target <= 0.1), exact {fmt(summary['exact_far_near'])} | "
-              f"{record['seconds']} s")
+        print(
+            f"worst |log2(phi/exact)| over L1 1-6: {fmt(summary['worst_abs_log2'], '.3f')} (at L1 "
+            f"{summary['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
+            f"{fmt(corridor['phi'])}, exact {fmt(corridor['exact'])} | far/near (L1 6-8 / L1 1): phi "
+            f"{fmt(summary['phi_far_near'])} (target <= 0.1), exact {fmt(summary['exact_far_near'])} | "
+            f"{record['seconds']} s"
+        )
     return record
 
 
@@ -198,12 +253,17 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     ``exact_states > 0`` (Nav2D; ignored for the point mass) adds, under ``"yardstick"``,
     :func:`yardstick_report` over that many states with ``exact_cells_per_distance`` cells per
     distance, with the run's ``multi_step.gamma`` and ``action_reduction`` (``config.yaml``)."""
-    from torchrl_simmetric.pretrain import ENCODER_KINDS, load_encoder
 
     run_dir = Path(run_dir)
     opts = dict(DEFAULTS)
     if cfg is not None:
-        opts.update({k: v for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items() if k in DEFAULTS})
+        opts.update(
+            {
+                k: v
+                for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items()
+                if k in DEFAULTS
+            }
+        )
     encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
     exact_states = int(opts["exact_states"])
     if encoders["multi_step"].env["name"] == "point_mass":  # the yardstick needs a tabular MDP: none here
@@ -230,7 +290,9 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
         print(table)
 
     result: dict = {
-        "attention_by_distance": {k: [None if math.isnan(v) else float(v) for v in p.tolist()] for k, p in profiles.items()},
+        "attention_by_distance": {
+            k: [None if math.isnan(v) else float(v) for v in p.tolist()] for k, p in profiles.items()
+        },
         "attention_table": table,
         "latent_spread": _latent_spread(encoders, td["observation"], progress),
     }
@@ -240,14 +302,18 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
         from sklearn.manifold import TSNE  # slow to import: only when needed
 
         obstacles_c, agent_c, block = corridor_states(
-            int(opts["tsne_states"]), grid_size=size, num_obstacles=int(env_kwargs["num_obstacles"]),
+            int(opts["tsne_states"]),
+            grid_size=size,
+            num_obstacles=int(env_kwargs["num_obstacles"]),
             seed=int(opts["seed"]),
         )
         embeddings, distances = {}, {}
         for kind, enc in encoders.items():
             z = encode(enc, render_observation(obstacles_c, agent_c, None), autocast=False).cpu().numpy()
             perplexity = max(5.0, min(30.0, (len(z) - 1) / 3))
-            embeddings[kind] = TSNE(2, perplexity=perplexity, init="pca", random_state=int(opts["seed"])).fit_transform(z)
+            embeddings[kind] = TSNE(2, perplexity=perplexity, init="pca", random_state=int(opts["seed"])).fit_transform(
+                z
+            )
             distances[kind] = corridor_distances(enc, obstacles_c, agent_c, block, autocast=False)
         _plot_tsne(embeddings, block, run_dir / "corridor_tsne.png")
         result["corridor"] = distances
@@ -263,9 +329,16 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
     if exact_states > 0:
         gamma, reduction = _run_metric(run_dir)
         result["yardstick"] = yardstick_report(
-            encoders, env_kwargs, num_states=exact_states, max_distance=max_distance,
-            cells_per_distance=int(opts["exact_cells_per_distance"]), gamma=gamma, action_reduction=reduction,
-            seed=int(opts["seed"]), corridor_phi=result.get("corridor", {}).get("multi_step"), progress=progress,
+            encoders,
+            env_kwargs,
+            num_states=exact_states,
+            max_distance=max_distance,
+            cells_per_distance=int(opts["exact_cells_per_distance"]),
+            gamma=gamma,
+            action_reduction=reduction,
+            seed=int(opts["seed"]),
+            corridor_phi=result.get("corridor", {}).get("multi_step"),
+            progress=progress,
         )
     atomic_write_json(run_dir / "analysis.json", result)
     return result
@@ -276,10 +349,6 @@ def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progres
     phi by the agent's direction of motion) and, in ``analysis.json``, the share of attention
     in the half-plane the agent moves towards. States: ``num_states`` arenas after 20 steps of
     the epsilon-greedy expert (epsilon 0.2), so that the agents are moving."""
-    from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, plot_figure5, towards_share
-    from torchrl_simmetric.data import make_expert_policy
-    from torchrl_simmetric.envs import EgocentricPointMassEnv
-
     kwargs = dict(encoders["multi_step"].env["kwargs"])
     env = EgocentricPointMassEnv(**kwargs, batch_size=(int(opts["num_states"]),), seed=int(opts["seed"]))
     with torch.random.fork_rng():  # the epsilon-greedy draws leave the caller's RNG alone
@@ -291,14 +360,19 @@ def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progres
     maps, shares = {}, {}
     for kind, enc in encoders.items():
         attention = egocentric_attention(
-            enc, td["layout"], td["frame_positions"], view_size=env.view_size, image_size=env.image_size,
+            enc,
+            td["layout"],
+            td["frame_positions"],
+            view_size=env.view_size,
+            image_size=env.image_size,
             agent_radius=env.physics["agent_radius"],
         )
         maps[NAMES[kind]] = attention_by_motion(attention, td["velocity"])
         shares[kind] = towards_share(attention, td["velocity"])
     plot_figure5(maps, run_dir / "figure5.png", title="obstacle attention by direction of motion")
     result = {
-        "towards_share": shares, "num_states": int(opts["num_states"]),
+        "towards_share": shares,
+        "num_states": int(opts["num_states"]),
         "latent_spread": _latent_spread(encoders, td["observation"], progress),
     }
     if progress:
@@ -316,14 +390,29 @@ def main(argv=None) -> None:
     parser.add_argument("--num-states", type=int, default=DEFAULTS["num_states"])
     parser.add_argument("--tsne-states", type=int, default=DEFAULTS["tsne_states"])
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--exact-states", type=int, default=DEFAULTS["exact_states"],
-                        help="Nav2D: the yardstick of phi's fidelity to the exact metric in this many states "
-                             "(with 4 cells per distance ~4 s each on 10 x 10, ~30-80 s on 20 x 20, 2-core CPU; "
-                             "0: skip)")
-    parser.add_argument("--cells-per-distance", type=int, default=DEFAULTS["exact_cells_per_distance"],
-                        help="yardstick: cells per L1 distance and state")
+    parser.add_argument(
+        "--exact-states",
+        type=int,
+        default=DEFAULTS["exact_states"],
+        help="Nav2D: the yardstick of phi's fidelity to the exact metric in this many states "
+        "(with 4 cells per distance ~4 s each on 10 x 10, ~30-80 s on 20 x 20, 2-core CPU; "
+        "0: skip)",
+    )
+    parser.add_argument(
+        "--cells-per-distance",
+        type=int,
+        default=DEFAULTS["exact_cells_per_distance"],
+        help="yardstick: cells per L1 distance and state",
+    )
     args = parser.parse_args(argv)
-    analyse_run(args.run_dir, {"num_states": args.num_states, "tsne_states": args.tsne_states,
-                               "exact_states": args.exact_states,
-                               "exact_cells_per_distance": args.cells_per_distance}, device=args.device)
+    analyse_run(
+        args.run_dir,
+        {
+            "num_states": args.num_states,
+            "tsne_states": args.tsne_states,
+            "exact_states": args.exact_states,
+            "exact_cells_per_distance": args.cells_per_distance,
+        },
+        device=args.device,
+    )
     print(f"wrote the figures and analysis.json to {args.run_dir}")

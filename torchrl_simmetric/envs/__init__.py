@@ -1,4 +1,5 @@
 """Environments: the batched Nav2D grid world, its layouts, and the egocentric point mass."""
+
 from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, bfs_distance, is_reachable, render_observation
 from torchrl_simmetric.envs.layouts import (
     CorridorLayout,

@@ -1,7 +1,8 @@
 """What the batched, stateful envs of this package share."""
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torchrl.envs import EnvBase

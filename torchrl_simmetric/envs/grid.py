@@ -3,6 +3,7 @@
 Everything here works on whole batches of worlds at once, in pure torch, on any device:
 ``obstacles`` is a bool tensor ``[N, H, W]`` and cells are int64 ``[N, 2]`` (row, col).
 """
+
 from __future__ import annotations
 
 import torch
@@ -74,9 +75,7 @@ def bitboard_contains(bits: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
     return found.squeeze(1) if flat else found
 
 
-def distance_at(
-    reached: torch.Tensor, planes: torch.Tensor, cells: torch.Tensor, *, width: int
-) -> torch.Tensor:
+def distance_at(reached: torch.Tensor, planes: torch.Tensor, cells: torch.Tensor, *, width: int) -> torch.Tensor:
     """Distances from :func:`distance_planes` at ``cells`` (int64 ``[N, K, 2]``): ``[N, K]``.
 
     Cells not connected to the source (and obstacles) get :func:`unreachable_distance`
@@ -135,9 +134,7 @@ def move(obstacles: torch.Tensor, cell: torch.Tensor, action: torch.Tensor) -> t
 
 def neighbour_cells(obstacles: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
     """The cell each of the 4 actions leads to from ``cell``: int64 ``[N, 4, 2]``."""
-    return torch.stack(
-        [move(obstacles, cell, torch.full_like(cell[:, 0], action)) for action in range(NUM_ACTIONS)], 1
-    )
+    return torch.stack([move(obstacles, cell, torch.full_like(cell[:, 0], action)) for action in range(NUM_ACTIONS)], 1)
 
 
 def render_observation(

@@ -12,6 +12,7 @@ a user can add one without touching the env::
     register_layout("empty", Empty())
     env = Nav2DEnv(layout="empty")
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -81,9 +82,7 @@ class Nav2DLayout:
         preallocates that many boxes). Default: every cell."""
         return params.grid_size**2
 
-    def sample(
-        self, num: int, params: Nav2DParams, generator: torch.Generator, device: torch.device
-    ) -> LayoutSample:
+    def sample(self, num: int, params: Nav2DParams, generator: torch.Generator, device: torch.device) -> LayoutSample:
         raise NotImplementedError
 
 
@@ -119,9 +118,7 @@ def _l1_far(cell: torch.Tensor, height: int, width: int, min_dist: int) -> torch
     return l1 >= min_dist
 
 
-def scatter_squares(
-    centres: torch.Tensor, diameter: int, height: int, width: int
-) -> torch.Tensor:
+def scatter_squares(centres: torch.Tensor, diameter: int, height: int, width: int) -> torch.Tensor:
     """Paint ``diameter x diameter`` squares at ``centres [N, K, 2]`` into bool ``[N, H, W]``.
 
     A square covers rows ``c - diameter // 2 .. c - diameter // 2 + diameter - 1`` (same for
@@ -170,9 +167,7 @@ class RandomLayout(Nav2DLayout):
 
     def sample(self, num, params, generator, device):
         size = params.grid_size
-        centres = torch.randint(
-            0, size, (num, params.num_obstacles, 2), generator=generator, device=device
-        )
+        centres = torch.randint(0, size, (num, params.num_obstacles, 2), generator=generator, device=device)
         obstacles = scatter_squares(centres, params.obstacle_diameter, size, size)
         start, has_start = _uniform_cell(~obstacles, generator)
         goal_allowed = ~obstacles & _l1_far(start, size, size, params.min_goal_dist)
@@ -208,9 +203,7 @@ class CorridorLayout(Nav2DLayout):
 
     def check(self, params: Nav2DParams) -> None:
         if params.grid_size < 8:
-            raise ValueError(
-                f"the corridor layout needs grid_size >= 8 (got {params.grid_size}): raise grid_size."
-            )
+            raise ValueError(f"the corridor layout needs grid_size >= 8 (got {params.grid_size}): raise grid_size.")
         row, first, last = self.geometry(params.grid_size)
         if last - first < params.min_goal_dist:
             raise ValueError(
@@ -324,8 +317,9 @@ class WorldPool:
     #: Redraws allowed per world before a layout is declared unable to produce solvable worlds.
     MAX_LAYOUT_TRIES = 1000
 
-    def __init__(self, layout_name: str, params: Nav2DParams, generator: torch.Generator,
-                 device: torch.device, chunk: int = 256):
+    def __init__(
+        self, layout_name: str, params: Nav2DParams, generator: torch.Generator, device: torch.device, chunk: int = 256
+    ):
         self.layout_name, self.layout, self.params = layout_name, get_layout(layout_name), params
         self.generator, self.device, self.chunk = generator, device, chunk
         self._pool = None

@@ -1,7 +1,8 @@
 """The paper's Nav2D grid world as a batched TorchRL environment."""
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -134,7 +135,9 @@ class Nav2DEnv(StatefulBatchedEnv):
         self._expert_generator = torch.Generator(device=self.device)
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
-        self._worlds = WorldPool(layout, self.params, self._generator, self.device, chunk=max(4 * self._num_worlds, 256))
+        self._worlds = WorldPool(
+            layout, self.params, self._generator, self.device, chunk=max(4 * self._num_worlds, 256)
+        )
         self.set_seed(seed)
         self._allocate_state()
 
@@ -164,9 +167,7 @@ class Nav2DEnv(StatefulBatchedEnv):
         self.action_spec = Categorical(self.NUM_ACTIONS, shape=shape, dtype=torch.int64, device=dev)
         self.reward_spec = Bounded(-1.0, 0.0, shape=(*shape, 1), dtype=torch.float32, device=dev)
         flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
-        self.done_spec = Composite(
-            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev
-        )
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev)
 
     def _allocate_state(self) -> None:
         n, size, dev = self._num_worlds, self.grid_size, self.device
@@ -225,7 +226,9 @@ class Nav2DEnv(StatefulBatchedEnv):
             static = torch.full((k, 3, size * size), -1.0, device=dev)
             static[:, 0].masked_fill_(obstacles.reshape(k, size * size), 1.0)
             goal_flat = goal[:, 0] * size + goal[:, 1]
-            static.view(-1).index_fill_(0, goal_flat + torch.arange(k, device=dev) * (3 * size * size) + 2 * size * size, 1.0)
+            static.view(-1).index_fill_(
+                0, goal_flat + torch.arange(k, device=dev) * (3 * size * size) + 2 * size * size, 1.0
+            )
             padded = torch.nn.functional.pad(obstacles, (1, 1, 1, 1), value=True).reshape(k, -1)
             if idx is None:
                 idx = torch.arange(n, device=dev)
@@ -339,7 +342,11 @@ class Nav2DEnv(StatefulBatchedEnv):
         goal = tensordict.get("desired_goal").reshape(-1, 2).to(self.device, torch.int64)
         if self._is_current(obs, goal):
             reached, planes = self._reached, self._planes
-            nxt = self._cell_of[self._moved(self._all_actions)] if torch.equal(agent, self._cell_of.index_select(0, self._pos)) else None
+            nxt = (
+                self._cell_of[self._moved(self._all_actions)]
+                if torch.equal(agent, self._cell_of.index_select(0, self._pos))
+                else None
+            )
         else:
             reached, planes, nxt = None, None, None
         if nxt is None:

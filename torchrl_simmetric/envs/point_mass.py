@@ -1,8 +1,9 @@
 """The paper's Egocentric Point Mass: Nav2D's task with MuJoCo point-mass physics and an
 egocentric camera, as a batched TorchRL environment."""
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -15,7 +16,12 @@ from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, distance_a
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 
 __all__ = [
-    "EgocentricPointMassEnv", "POINT_MASS_ACTIONS", "PALETTE", "draw_goal_line", "point_mass_xml", "render_egocentric",
+    "EgocentricPointMassEnv",
+    "POINT_MASS_ACTIONS",
+    "PALETTE",
+    "draw_goal_line",
+    "point_mass_xml",
+    "render_egocentric",
 ]
 
 #: Acceleration direction of each action, (row axis, column axis): the released code's order.
@@ -42,8 +48,16 @@ PARKED = (-100.0, -100.0, -50.0)
 
 
 def point_mass_xml(
-    grid_size: int, *, num_boxes: int, agent_radius: float, mass: float, damping: float, gear: float,
-    timestep: float, view_size: float = 6.0, goal_radius: float = 0.5,
+    grid_size: int,
+    *,
+    num_boxes: int,
+    agent_radius: float,
+    mass: float,
+    damping: float,
+    gear: float,
+    timestep: float,
+    view_size: float = 6.0,
+    goal_radius: float = 0.5,
 ) -> str:
     """MJCF of the arena: a planar point mass (two slide joints with damping, one motor each),
     four walls around ``[0, G] x [0, G]`` and ``num_boxes`` unit obstacle boxes on mocap bodies,
@@ -58,8 +72,10 @@ def point_mass_xml(
     g = float(grid_size)
     half = g / 2
     walls = [
-        (half, -0.5, half + 1, 0.5), (half, g + 0.5, half + 1, 0.5),  # x = row axis, y = col axis
-        (-0.5, half, 0.5, half + 1), (g + 0.5, half, 0.5, half + 1),
+        (half, -0.5, half + 1, 0.5),
+        (half, g + 0.5, half + 1, 0.5),  # x = row axis, y = col axis
+        (-0.5, half, 0.5, half + 1),
+        (g + 0.5, half, 0.5, half + 1),
     ]
     wall_xml = "\n".join(
         f'    <geom name="wall{i}" type="box" pos="{x} {y} 0" size="{sx} {sy} 0.5" rgba="{_rgba("outside")}"/>'
@@ -142,8 +158,11 @@ def render_egocentric(
     pad = int(view_size / 2) + 2
     wide = size + 2 * pad
     cell_rgb = colours[_CLASSES["outside"]].view(1, 3, 1, 1).repeat(n, 1, wide, wide)
-    inner = torch.where(obstacles.to(dev).unsqueeze(1), colours[_CLASSES["obstacle"]].view(1, 3, 1, 1),
-                        colours[_CLASSES["free"]].view(1, 3, 1, 1))
+    inner = torch.where(
+        obstacles.to(dev).unsqueeze(1),
+        colours[_CLASSES["obstacle"]].view(1, 3, 1, 1),
+        colours[_CLASSES["free"]].view(1, 3, 1, 1),
+    )
     cell_rgb[:, :, pad:-pad, pad:-pad] = inner
     r = (row.floor().long() + pad).clamp(0, wide - 1)
     c = (col.floor().long() + pad).clamp(0, wide - 1)
@@ -162,10 +181,14 @@ def render_egocentric(
         i = corner[:, :1] + steps  # [N, box]
         j = corner[:, 1:] + steps
         near = (i.unsqueeze(-1) - rel[:, :1, None]).square() + (j.unsqueeze(-2) - rel[:, 1:, None]).square()
-        inside = (near <= (goal_radius / pixel) ** 2)
+        inside = near <= (goal_radius / pixel) ** 2
         inside &= ((i >= 0) & (i < s)).unsqueeze(-1) & ((j >= 0) & (j < s)).unsqueeze(-2)
         index = torch.where(inside, i.unsqueeze(-1) * s + j.unsqueeze(-2), centre).view(n, 1, -1)
-        flat.scatter_(2, index.expand(n, 3, -1), colours[_CLASSES["goal"]].view(1, 3, 1).expand(n, 3, index.shape[-1]).contiguous())
+        flat.scatter_(
+            2,
+            index.expand(n, 3, -1),
+            colours[_CLASSES["goal"]].view(1, 3, 1).expand(n, 3, index.shape[-1]).contiguous(),
+        )
     agent = (offsets.view(-1, 1).square() + offsets.view(1, -1).square() <= agent_radius**2).flatten()
     flat[:, :, agent.nonzero().flatten()] = colours[_CLASSES["agent"]].view(1, 3, 1)
     if goal is not None:
@@ -295,12 +318,23 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     ):
         batch_size = check_batch_size("EgocentricPointMassEnv", batch_size, "arenas")
         check_int_params(
-            ("grid_size", grid_size, 2), ("num_obstacles", num_obstacles, 0), ("min_goal_dist", min_goal_dist, 1),
-            ("max_steps", max_steps, 1), ("image_size", image_size, 8), ("frame_stack", frame_stack, 1),
+            ("grid_size", grid_size, 2),
+            ("num_obstacles", num_obstacles, 0),
+            ("min_goal_dist", min_goal_dist, 1),
+            ("max_steps", max_steps, 1),
+            ("image_size", image_size, 8),
+            ("frame_stack", frame_stack, 1),
             ("frame_skip", frame_skip, 1),
         )
-        for name, value in (("view_size", view_size), ("goal_radius", goal_radius), ("agent_radius", agent_radius),
-                            ("mass", mass), ("damping", damping), ("gear", gear), ("timestep", timestep)):
+        for name, value in (
+            ("view_size", view_size),
+            ("goal_radius", goal_radius),
+            ("agent_radius", agent_radius),
+            ("mass", mass),
+            ("damping", damping),
+            ("gear", gear),
+            ("timestep", timestep),
+        ):
             if not float(value) > 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}.")
         if grid_size > MAX_GRID_SIZE:
@@ -308,9 +342,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         if renderer not in ("torch", "mujoco"):
             raise ValueError(f'renderer must be "torch" or "mujoco", got {renderer!r}.')
         if agent_radius >= 0.5:
-            raise ValueError(
-                f"agent_radius={agent_radius} does not fit through a one-cell gap: use a radius < 0.5."
-            )
+            raise ValueError(f"agent_radius={agent_radius} does not fit through a one-cell gap: use a radius < 0.5.")
         self.params = Nav2DParams(grid_size, num_obstacles, 1, min_goal_dist)
         self.layout_name = layout
         get_layout(layout).check(self.params)
@@ -318,15 +350,21 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         self.max_steps, self.image_size, self.view_size = max_steps, image_size, float(view_size)
         self.frame_stack, self.frame_skip, self.goal_radius = frame_stack, frame_skip, float(goal_radius)
         self.renderer = renderer
-        self.physics = dict(agent_radius=float(agent_radius), mass=float(mass), damping=float(damping),
-                            gear=float(gear), timestep=float(timestep))
+        self.physics = dict(
+            agent_radius=float(agent_radius),
+            mass=float(mass),
+            damping=float(damping),
+            gear=float(gear),
+            timestep=float(timestep),
+        )
         device = torch.device(device) if device is not None else torch.device("cpu")
         super().__init__(device=device, batch_size=batch_size)
         self._num_worlds = batch_size.numel() if len(batch_size) else 1
         self._make_spec()
         self._generator = torch.Generator()  # layouts are drawn on the CPU, next to the physics
-        self._worlds = WorldPool(layout, self.params, self._generator, torch.device("cpu"),
-                                 chunk=max(4 * self._num_worlds, 64))
+        self._worlds = WorldPool(
+            layout, self.params, self._generator, torch.device("cpu"), chunk=max(4 * self._num_worlds, 64)
+        )
         self._build_physics()
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
@@ -336,10 +374,18 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     def constructor_kwargs(self) -> dict:
         """The arguments that rebuild this env (recorded with datasets and runs)."""
         return {
-            "grid_size": self.grid_size, "num_obstacles": self.num_obstacles, "min_goal_dist": self.min_goal_dist,
-            "max_steps": self.max_steps, "layout": self.layout_name, "image_size": self.image_size,
-            "view_size": self.view_size, "frame_stack": self.frame_stack, "frame_skip": self.frame_skip,
-            "goal_radius": self.goal_radius, "renderer": self.renderer, **self.physics,
+            "grid_size": self.grid_size,
+            "num_obstacles": self.num_obstacles,
+            "min_goal_dist": self.min_goal_dist,
+            "max_steps": self.max_steps,
+            "layout": self.layout_name,
+            "image_size": self.image_size,
+            "view_size": self.view_size,
+            "frame_stack": self.frame_stack,
+            "frame_skip": self.frame_skip,
+            "goal_radius": self.goal_radius,
+            "renderer": self.renderer,
+            **self.physics,
         }
 
     @property
@@ -370,14 +416,18 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     def _build_physics(self) -> None:
         n, g = self._num_worlds, self.grid_size
         self._num_boxes = get_layout(self.layout_name).max_obstacle_cells(self.params)
-        base = mujoco.MjModel.from_xml_string(point_mass_xml(
-            g, num_boxes=self._num_boxes, **self.physics, view_size=self.view_size, goal_radius=self.goal_radius
-        ))
+        base = mujoco.MjModel.from_xml_string(
+            point_mass_xml(
+                g, num_boxes=self._num_boxes, **self.physics, view_size=self.view_size, goal_radius=self.goal_radius
+            )
+        )
         self._model = base
         self._datas = [mujoco.MjData(base) for _ in range(n)]
         mocap = base.body_mocapid
-        self._box_mocap = [int(mocap[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, f"obstacle_{k}")])
-                           for k in range(self._num_boxes)]
+        self._box_mocap = [
+            int(mocap[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, f"obstacle_{k}")])
+            for k in range(self._num_boxes)
+        ]
         self._goal_mocap = int(mocap[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "goal")])
         self._camera = None  # a mujoco.Renderer, made on first use (renderer="mujoco")
         self._controls = np.asarray(POINT_MASS_ACTIONS, dtype=np.float64)
@@ -389,8 +439,9 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         self._steps = torch.zeros(n, dtype=torch.int64)
         self._started = torch.zeros(n, dtype=torch.bool)
         self._frame_pos = torch.zeros(n, self.frame_stack, 2)
-        self._frames = torch.zeros(n, self.frame_stack, 3, self.image_size, self.image_size, dtype=torch.uint8,
-                                   device=self.device)
+        self._frames = torch.zeros(
+            n, self.frame_stack, 3, self.image_size, self.image_size, dtype=torch.uint8, device=self.device
+        )
         self._reached = torch.zeros(n, g, dtype=torch.int64)
         self._planes = torch.zeros(n, (g * g).bit_length(), g, dtype=torch.int64)
 
@@ -444,8 +495,12 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             return self.render_mujoco(idx)
         position = torch.from_numpy(self._qpos[idx.numpy()]).float().to(self.device)
         return render_egocentric(
-            self._obstacles[idx].to(self.device), position, self._goal[idx].to(self.device),
-            image_size=self.image_size, view_size=self.view_size, goal_radius=self.goal_radius,
+            self._obstacles[idx].to(self.device),
+            position,
+            self._goal[idx].to(self.device),
+            image_size=self.image_size,
+            view_size=self.view_size,
+            goal_radius=self.goal_radius,
             agent_radius=self.physics["agent_radius"],
         )
 
@@ -481,7 +536,9 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             frame_positions=self._frame_pos.to(dev, copy=True),
             layout=self._obstacles.to(dev, copy=True),
         )
-        return TensorDict({k: v.reshape(*shape, *v.shape[1:]) for k, v in entries.items()}, batch_size=shape, device=dev)
+        return TensorDict(
+            {k: v.reshape(*shape, *v.shape[1:]) for k, v in entries.items()}, batch_size=shape, device=dev
+        )
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
         if action is None:

@@ -1,7 +1,8 @@
 """The CoordConv encoder of the paper's appendix A.2."""
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn

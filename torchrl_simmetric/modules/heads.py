@@ -1,4 +1,5 @@
 """Fully connected heads on latents (paper appendix A.2: one hidden layer of 256 ReLU units)."""
+
 from __future__ import annotations
 
 import torch

@@ -1,8 +1,9 @@
 """A fully connected encoder for vector observations (CartPole, proprioceptive states, ...)."""
+
 from __future__ import annotations
 
 import operator
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn

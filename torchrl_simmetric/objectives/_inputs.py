@@ -5,6 +5,7 @@ Both losses take what TorchRL pipelines produce: a tensordict of any batch shape
 over all ``prod(B)`` samples, and discrete actions in either of TorchRL's encodings, which
 :func:`action_indices` turns into the one int64 index per transition the models take.
 """
+
 from __future__ import annotations
 
 import torch
@@ -12,7 +13,15 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Binary, Categorical, Composite, MultiCategorical, MultiOneHot, OneHot, TensorSpec
 
-__all__ = ["ACTION_ENCODINGS", "action_indices", "batch_shape", "key_str", "no_value_estimator", "read", "spec_encoding"]
+__all__ = [
+    "ACTION_ENCODINGS",
+    "action_indices",
+    "batch_shape",
+    "key_str",
+    "no_value_estimator",
+    "read",
+    "spec_encoding",
+]
 
 #: The action encodings the losses decode: TorchRL's ``Categorical`` (an index ``[*B]`` or
 #: ``[*B, 1]``) and ``OneHot`` (``[*B, A]``, bool or numeric).
@@ -125,7 +134,7 @@ def action_indices(
         raise ValueError(
             f"{received} but the batch's leading dims are {list(batch)}: {_EXPECTED}, laid out like the batch."
         )
-    event = tuple(action.shape[len(batch):])
+    event = tuple(action.shape[len(batch) :])
     integer = not (action.is_floating_point() or action.is_complex() or action.dtype == torch.bool)
     if encoding in (None, "categorical") and event in ((), (1,)) and integer:
         index = action if event == () else action.squeeze(-1)

@@ -1,4 +1,5 @@
 """What the transition losses share: the keys they read."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,5 @@
 """The single-step (inverse dynamics) objective, paper eq. 5."""
+
 from __future__ import annotations
 
 import torch
@@ -149,12 +150,14 @@ class InverseDynamicsLoss(TransitionLoss):
             out["loss_forward"] = self.forward_coef * F.mse_loss(predicted.float(), z_next.float())
         return TensorDict(out, batch_size=[])
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ):
         """Read state dicts of the plain-submodule layout too (``encoder.*``, ``inverse_model.*``)."""
         legacy = [k for k in state_dict if any(k.startswith(prefix + old) for old in _LEGACY_PREFIXES)]
         for key in legacy:
             old, new = next((o, n) for o, n in _LEGACY_PREFIXES.items() if key.startswith(prefix + o))
-            state_dict[prefix + new + key[len(prefix + old):]] = state_dict.pop(key)
+            state_dict[prefix + new + key[len(prefix + old) :]] = state_dict.pop(key)
         if legacy:
             # That layout did not save non-persistent buffers (e.g. CoordConv's coordinate
             # channels); the functional parameters hold them: they keep their values.
@@ -166,6 +169,8 @@ class InverseDynamicsLoss(TransitionLoss):
                     for b in sub._non_persistent_buffers_set
                 }
                 for key, value in getattr(self, name + "_params").state_dict(prefix=f"{prefix}{name}_params.").items():
-                    if key[len(f"{prefix}{name}_params."):] in transient:
+                    if key[len(f"{prefix}{name}_params.") :] in transient:
                         state_dict.setdefault(key, value)
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )

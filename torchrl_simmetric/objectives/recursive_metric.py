@@ -1,15 +1,15 @@
 """The multi-step objective: recursive state similarity metrics, paper eqs. 2-4."""
+
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
 from torch import nn
-
 from torchrl.data import TensorSpec
 
 from torchrl_simmetric.objectives._inputs import (
@@ -79,10 +79,12 @@ class FrozenModule(nn.Module):
             for key, value in self.module.state_dict(keep_vars=keep_vars).items():
                 destination[prefix + key] = value
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ):
         if not self.save:
             return  # not part of the loss's state (older checkpoints held it: ignored)
-        entries = {key[len(prefix):]: value for key, value in state_dict.items() if key.startswith(prefix)}
+        entries = {key[len(prefix) :]: value for key, value in state_dict.items() if key.startswith(prefix)}
         result = self.module.load_state_dict(entries, strict=False)
         missing_keys.extend(prefix + key for key in result.missing_keys)
         unexpected_keys.extend(prefix + key for key in result.unexpected_keys)
@@ -103,14 +105,19 @@ class _Future:
     walk_end: torch.Tensor | None = None  # [N, D]: phi_bar at walk step n
     action: torch.Tensor | None = None  # [N]: same_action
 
-    def head(self, rows: int) -> "_Future":
+    def head(self, rows: int) -> _Future:
         """The same for the first ``rows`` states only."""
+
         def cut(t, dim):
             return None if t is None else t.narrow(dim, 0, rows)
 
         return _Future(
-            base=cut(self.base, 0), next=cut(self.next, 1), next_std=cut(self.next_std, 1),
-            walk_base=cut(self.walk_base, 1), walk_end=cut(self.walk_end, 0), action=cut(self.action, 0),
+            base=cut(self.base, 0),
+            next=cut(self.next, 1),
+            next_std=cut(self.next_std, 1),
+            walk_base=cut(self.walk_base, 1),
+            walk_end=cut(self.walk_end, 0),
+            action=cut(self.action, 0),
         )
 
 
@@ -327,11 +334,10 @@ class RecursiveMetricLoss(TransitionLoss):
         partners = dict(partners or {})
         for name, weight in partners.items():
             if not isinstance(name, str) or not name.isidentifier() or not float(weight) >= 0:
-                raise ValueError(
-                    f"partners must map names (identifiers) to weights >= 0, got {name!r}: {weight!r}."
-                )
-        if partner_rows is not None and (isinstance(partner_rows, bool) or int(partner_rows) != partner_rows
-                                         or partner_rows < 1):
+                raise ValueError(f"partners must map names (identifiers) to weights >= 0, got {name!r}: {weight!r}.")
+        if partner_rows is not None and (
+            isinstance(partner_rows, bool) or int(partner_rows) != partner_rows or partner_rows < 1
+        ):
             raise ValueError(f"partner_rows must be a positive int or None (all samples), got {partner_rows!r}.")
         if targets == "latent_model" and forward_model is None:
             raise ValueError("targets='latent_model' needs a forward_model (the latent P of eq. 4).")
@@ -417,8 +423,11 @@ class RecursiveMetricLoss(TransitionLoss):
             obs = self._read(tensordict, "observation", "the states")
             raw = self._read(tensordict, "action", "the action of each transition")
             action = action_indices(
-                raw, batch_shape=batch_shape(tensordict, obs), key=self.tensor_keys.action,
-                encoding=self.action_encoding, num_actions=self.num_actions,
+                raw,
+                batch_shape=batch_shape(tensordict, obs),
+                key=self.tensor_keys.action,
+                encoding=self.action_encoding,
+                num_actions=self.num_actions,
             )
             if action is not raw:
                 tensordict = tensordict.copy().set(self.tensor_keys.action, action)
@@ -453,8 +462,7 @@ class RecursiveMetricLoss(TransitionLoss):
         batch = tensordict.batch_size[0]
         if c.shape[:2] != (batch, batch) or c.dim() not in (2, 3):
             raise ValueError(
-                f"base_distance must return [B, B] or [B, B, num_actions] with B={batch}, got "
-                f"{tuple(c.shape)}."
+                f"base_distance must return [B, B] or [B, B, num_actions] with B={batch}, got {tuple(c.shape)}."
             )
         if perm is not None:
             c = c[torch.arange(batch, device=c.device), perm]
@@ -466,7 +474,9 @@ class RecursiveMetricLoss(TransitionLoss):
             # Deterministic dynamics: W1 under l1 is the l1 distance of the next latents.
             return self._pairwise(x.next, y.next, perm)
         # Closed-form W2 between diagonal Gaussians: sqrt(|mu1 - mu2|^2 + |s1 - s2|^2).
-        sq = self._pairwise(x.next, y.next, perm, p=2.0).pow(2) + self._pairwise(x.next_std, y.next_std, perm, p=2.0).pow(2)
+        sq = self._pairwise(x.next, y.next, perm, p=2.0).pow(2) + self._pairwise(
+            x.next_std, y.next_std, perm, p=2.0
+        ).pow(2)
         return sq.clamp_min(0).sqrt()
 
     def _target(self, tensordict, x: _Future, y: _Future, perm, scale=None):
@@ -508,7 +518,9 @@ class RecursiveMetricLoss(TransitionLoss):
         if self.targets == "latent_model" and first:  # phi_bar(x') for the forward model's loss
             phi_in.append(self._read(tensordict, "next_observation", "the next observations P learns", root))
         elif self.targets == "successors":
-            succ = self._read(tensordict, "successors", "the next observation of every action, targets='successors'", root)
+            succ = self._read(
+                tensordict, "successors", "the next observation of every action, targets='successors'", root
+            )
             if succ.shape[:2] != (n, self.num_actions) or succ.shape[2:] != obs.shape[1:]:
                 raise ValueError(
                     f"{key_str(keys.successors)} must be [B, num_actions, *observation] = [{n}, {self.num_actions}, "
@@ -520,7 +532,12 @@ class RecursiveMetricLoss(TransitionLoss):
             phi_in.append(self._read(tensordict, "next_observation", why, root))
         elif self.targets == "coupled_walk":
             walk = self._read(tensordict, "walk", "states along a coupled random walk, targets='coupled_walk'", root)
-            if walk.dim() != obs.dim() + 1 or walk.shape[0] != n or walk.shape[1] < 1 or walk.shape[2:] != obs.shape[1:]:
+            if (
+                walk.dim() != obs.dim() + 1
+                or walk.shape[0] != n
+                or walk.shape[1] < 1
+                or walk.shape[2:] != obs.shape[1:]
+            ):
                 raise ValueError(f"{key_str(keys.walk)} must be [B, n >= 1, *observation], got {tuple(walk.shape)}.")
             steps = walk.transpose(0, 1)  # [n, B, ...]
             phi_in.append(steps[-1])  # phi_bar(x_n): the bootstrapped tail
@@ -629,8 +646,13 @@ class RecursiveMetricLoss(TransitionLoss):
         for name in self.partners:
             sub = self._partner(tensordict, name)
             sub = sub if rows == batch else sub[:rows]
-            sets.append((sub, self._read(sub, "observation", f"the states of the {name!r} partners", (*root, name)),
-                         (*root, name)))
+            sets.append(
+                (
+                    sub,
+                    self._read(sub, "observation", f"the states of the {name!r} partners", (*root, name)),
+                    (*root, name),
+                )
+            )
         futures, z_target, z_target_next = self._futures(sets)
         with torch.no_grad():
             target, scale = self._target(tensordict, futures[0], futures[0], perm)

@@ -1,4 +1,5 @@
 """TorchRL's ``SoftUpdate`` with its step as one fused kernel call."""
+
 from __future__ import annotations
 
 import torch

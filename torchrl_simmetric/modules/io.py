@@ -1,0 +1,99 @@
+"""Encoders on disk and from config: build one from an ``encoder`` config group, save a
+trained one with what rebuilds it, load it back; and how much a representation varies."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from torchrl_simmetric.modules.encoder import CoordConvEncoder
+from torchrl_simmetric.modules.mlp_encoder import MLPEncoder
+from torchrl_simmetric.utils import atomic_save
+
+__all__ = ["ENCODER_FORMAT", "ENCODER_KINDS", "build_encoder", "latent_spread", "load_encoder", "save_encoder"]
+
+#: The two encoders a pretraining run trains: psi (inverse dynamics) and phi (the metric).
+ENCODER_KINDS = ("single_step", "multi_step")
+ENCODER_FORMAT = "torchrl_simmetric.encoder/1"
+# Saved encoders name their class; files written before the name was saved are CoordConv ones.
+_CLASSES = {"CoordConvEncoder": CoordConvEncoder, "MLPEncoder": MLPEncoder}
+
+
+def save_encoder(encoder: nn.Module, path: str | os.PathLike, *, kind: str, env: dict) -> None:
+    """Save ``encoder`` (a :class:`CoordConvEncoder` or :class:`MLPEncoder`) as a state dict
+    with what rebuilds it (its class, its config and the env's), atomically."""
+    name = type(encoder).__name__
+    if name not in _CLASSES:
+        raise TypeError(f"save_encoder saves {sorted(_CLASSES)}, got {name}.")
+    atomic_save(
+        {
+            "format": ENCODER_FORMAT,
+            "kind": kind,
+            "encoder_class": name,
+            "encoder_config": encoder.config,
+            "state_dict": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
+            "env": env,
+        },
+        path,
+    )
+
+
+def load_encoder(run_dir: str | os.PathLike, kind: str = "multi_step", *, device: str | torch.device = "cpu"):
+    """The trained encoder of a pretraining run, in eval mode.
+
+    Args:
+        run_dir: the ``out_dir`` of ``recipes/pretrain.py`` (or an encoder file itself).
+        kind: ``"single_step"`` (psi) or ``"multi_step"`` (phi).
+
+    Returns:
+        an ``nn.Module`` mapping ``observation [B, 3, H, W]`` to latents ``[B, D]``; its
+        ``.env`` attribute holds the env name and constructor arguments it was trained on.
+    """
+    if kind not in ENCODER_KINDS:
+        raise ValueError(f"kind must be one of {ENCODER_KINDS}, got {kind!r}.")
+    path = Path(run_dir)
+    if path.is_dir():
+        path = path / f"{kind}_encoder.pt"
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no {kind} encoder at {path}: pass the out_dir of a finished `python "
+            "recipes/pretrain.py` run (it writes single_step_encoder.pt and multi_step_encoder.pt)."
+        )
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(blob, dict) or blob.get("format") != ENCODER_FORMAT:
+        raise ValueError(f"{path} is not an encoder saved by torchrl-simmetric.")
+    encoder = _CLASSES[blob.get("encoder_class", "CoordConvEncoder")](**blob["encoder_config"])
+    encoder.load_state_dict(blob["state_dict"])
+    encoder.env = blob["env"]
+    return encoder.to(device).eval()
+
+
+def build_encoder(observation_shape, cfg: Mapping, *, init: str | None = None) -> CoordConvEncoder:
+    """The CoordConv encoder of an ``encoder`` config group (``configs/encoder/<env>.yaml``)
+    for ``observation_shape``; ``init`` overrides the group's fresh-weight scheme."""
+    return CoordConvEncoder(
+        observation_shape,
+        latent_dim=int(cfg["latent_dim"]),
+        hidden_channels=list(cfg["hidden_channels"]),
+        kernel_sizes=list(cfg["kernel_sizes"]),
+        pool_after=list(cfg["pool_after"]),
+        coordinates=str(cfg.get("coordinates", "absolute")),
+        init=init or str(cfg.get("init", "kaiming")),
+    )
+
+
+@torch.no_grad()
+def latent_spread(encoder: nn.Module, observations: torch.Tensor) -> float:
+    """How much a representation varies at all: the standard deviation of each latent
+    dimension across ``observations`` (a batch), averaged over the dimensions (float32).
+
+    A fresh Q head on top of an encoder whose latents barely vary sees nearly constant inputs;
+    ``recipes/dqn_her.py latent_scale=unit`` rescales a pretrained encoder so this is 1
+    (:func:`torchrl_simmetric.dqn.rescale_latent`).
+    """
+    device = next(encoder.parameters()).device
+    return float(encoder(observations.to(device)).float().std(0).mean())
