@@ -173,6 +173,22 @@ def train_stage(
 ) -> dict:
     """Run ``stage`` to ``total_steps``; returns the last logged metrics and timings.
 
+    For the multi-step stage (:func:`torchrl_simmetric.pretrain.multi_step_stage`) this loop
+    is the paper's Algorithm 1, one iteration per step:
+
+    1. for t = 1 .. ``total_steps``:
+    2. sample a batch B from the dataset (``stage.sample()``);
+    3. train the forward model P_hat in the latent space of phi_bar with an MSE loss
+       (``loss_forward``: its gradient reaches P only);
+    4. train the representation on all pairs of B, eq. 3 (``loss_metric``, towards d_hat of
+       eq. 4): steps 3 and 4 share one forward pass of the loss module and one backward of
+       the summed ``loss_*`` terms, then each optimiser steps;
+    5. update the target parameters, theta_bar <- tau theta + (1 - tau) theta_bar
+       (``stage.updater``, a TorchRL soft update);
+    6. end for (hooks such as ``multi_step.reset_model_every`` run after step 5).
+
+    The single-step stage runs the same loop with eq. 5 and no target.
+
     With ``resume`` and an existing checkpoint, the loss module, optimisers and RNG state are
     restored and training continues from the checkpointed step, so an interrupted run and an
     uninterrupted one take the same gradient steps.

@@ -454,7 +454,7 @@ class RecursiveMetricLoss(TransitionLoss):
         diff = (a.float() - b[..., perm, :].float()).abs()
         return diff.sum(-1) if p == 1.0 else diff.pow(p).sum(-1).pow(1.0 / p)
 
-    def _base(self, tensordict: TensorDictBase, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
+    def _cost(self, tensordict: TensorDictBase, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
         """C for the pairs: ``[N, N(, A)]`` or, with a pairing, ``[N(, A)]``."""
         if self.base_encoder is not None:
             return self._pairwise(x.base, y.base, perm)
@@ -468,7 +468,7 @@ class RecursiveMetricLoss(TransitionLoss):
             c = c[torch.arange(batch, device=c.device), perm]
         return c
 
-    def _future_distance(self, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
+    def _transition_distance(self, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
         """W between the next latents of each action: ``[A, ...]`` (``A = 1`` for same_action)."""
         if self.transition == "deterministic":
             # Deterministic dynamics: W1 under l1 is the l1 distance of the next latents.
@@ -482,7 +482,7 @@ class RecursiveMetricLoss(TransitionLoss):
     def _target(self, tensordict, x: _Future, y: _Future, perm, scale=None):
         """``d_hat`` for the pairs of ``x`` and ``y`` (all pairs, or ``(i, perm[i])``), and the
         divisor of C (``base_scale``), computed here unless given."""
-        base = self._base(tensordict, x, y, perm)
+        base = self._cost(tensordict, x, y, perm)
         if scale is None:
             scale = base.mean().clamp_min(1e-8) if self.base_scale == "batch_mean" else base.new_ones(())
         base = base / scale
@@ -494,7 +494,7 @@ class RecursiveMetricLoss(TransitionLoss):
                 target = target + (1.0 - gamma) * gamma**t * self._pairwise(bx, by, perm) / scale
             n = len(x.walk_base) + 1
             return target + gamma**n * self._pairwise(x.walk_end, y.walk_end, perm), scale
-        nxt = self._future_distance(x, y, perm).movedim(0, -1)  # [..., A]
+        nxt = self._transition_distance(x, y, perm).movedim(0, -1)  # [..., A]
         if self.targets == "same_action":
             if base.dim() == nxt.dim():  # an action-dependent C: the pair's own action
                 base = base.gather(-1, self._pair_action(x, perm).unsqueeze(-1)).squeeze(-1)
