@@ -40,8 +40,8 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
                             # stored actions) | coupled_walk (n-step sample along a shared random walk)
   walk_steps: 4             # coupled_walk: steps of the walk (the bootstrapped tail weighs gamma^n)
   walk_groups: 1            # coupled_walk: random action sequences per batch (pairs within one only)
-  init: fresh               # fresh: a new encoder (the paper; encoder.init) | torch: a new encoder with PyTorch's
-                            # default init (latents ~1e-3: phi starts near 0) | psi: psi's weights, scaled to
+  init: torch               # torch: a new encoder with PyTorch's default init (the paper does not say; as before) |
+                            # latents ~1e-3, phi starts near 0 | fresh: encoder.init | psi: psi's weights scaled to
                             # mean distance 1 | small: a new encoder scaled to mean distance 0.01
   reset_model_every: null   # latent_model: re-initialise P every N steps (null: never, the paper)
   partners:                 # extra pair terms, each with its weight (0: off, the paper), e.g.

@@ -263,7 +263,9 @@ def test_runs_on_the_meta_free_default_device_and_cuda_if_present():
     for device in devices:
         env = Nav2DEnv(batch_size=(8,), device=device, seed=0)
         td = env.rollout(
-            60, policy=lambda td, env=env: td.set("action", env.expert_action(td)), break_when_any_done=False
+            60,
+            policy=lambda td: td.set("action", env.expert_action(td)),  # noqa: B023 (called in this iteration)
+            break_when_any_done=False,
         )
         assert td.device.type == device
         assert td["next", "terminated"].any()

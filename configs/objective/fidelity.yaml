@@ -9,7 +9,7 @@ multi_step:
   targets: successors       # deviation: paper latent_model
   lr: 1e-3                  # deviation: paper 1e-4
   tau: 0.05                 # deviation: paper 0.005
-  init: torch               # deviation: paper a fresh encoder (whatever its init)
+  init: torch               # PyTorch's default init (as objective=paper; the paper does not say)
   partners:
     obstacle: 10.0          # deviation: paper none
     move: 10.0              # deviation: paper none

@@ -1,4 +1,5 @@
 """Offline expert datasets held in TorchRL replay buffers on disk."""
+
 from torchrl_simmetric.data.dataset import (
     CODECS,
     DatasetError,

@@ -11,6 +11,7 @@ A dataset folder holds::
 It is written into a temporary sibling folder and renamed into place at the end, so an
 interrupted collection never leaves a folder that :func:`load_dataset` would accept.
 """
+
 from __future__ import annotations
 
 import json
@@ -87,9 +88,7 @@ def _codec(env_name: str, env_kwargs: dict):
     try:
         return CODECS[env_name](env_kwargs)
     except KeyError:
-        raise ValueError(
-            f"no dataset codec for env {env_name!r}: choose one of {sorted(CODECS)}."
-        ) from None
+        raise ValueError(f"no dataset codec for env {env_name!r}: choose one of {sorted(CODECS)}.") from None
 
 
 def collect_dataset(
@@ -143,8 +142,7 @@ def collect_dataset(
         raise ValueError("num_envs and frames_per_batch must be positive.")
     if out_dir.exists() and not overwrite:
         raise FileExistsError(
-            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) or choose "
-            "another out_dir."
+            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) or choose another out_dir."
         )
     codec = _codec(env_name, env_kwargs)
     num_envs = min(num_envs, num_transitions)
@@ -266,9 +264,7 @@ def load_dataset_meta(path: str | os.PathLike) -> dict[str, Any]:
     """Read and check a dataset folder's ``meta.json``; raises :class:`DatasetError`."""
     path = Path(path)
     if not path.exists():
-        raise DatasetError(
-            f"no dataset at {path}: collect one with `python recipes/collect.py out_dir={path}`."
-        )
+        raise DatasetError(f"no dataset at {path}: collect one with `python recipes/collect.py out_dir={path}`.")
     if not path.is_dir():
         raise DatasetError(f"{path} is a file, not a dataset folder: pass the folder collect.py wrote.")
     meta_path = path / META_FILE
@@ -284,9 +280,7 @@ def load_dataset_meta(path: str | os.PathLike) -> dict[str, Any]:
     except json.JSONDecodeError as err:
         raise DatasetError(f"{meta_path} is not valid JSON ({err}): the folder is corrupt; collect it again.") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise DatasetError(
-            f"{path} is not a torchrl-simmetric dataset ({META_FILE} lacks format={FORMAT!r})."
-        )
+        raise DatasetError(f"{path} is not a torchrl-simmetric dataset ({META_FILE} lacks format={FORMAT!r}).")
     if meta.get("version") != VERSION:
         raise DatasetError(
             f"{path} uses dataset format version {meta.get('version')}, this library reads "
@@ -389,8 +383,14 @@ def load_dataset(
         storage=TensorStorage(transitions),
         sampler=sampler if sampler is not None else RandomSampler(),
         batch_size=batch_size,
-        transform=codec.decoder(episodes, device=device, successors=successors, walk_steps=walk_steps,
-                                walk_groups=walk_groups, partners=tuple(partners)),
+        transform=codec.decoder(
+            episodes,
+            device=device,
+            successors=successors,
+            walk_steps=walk_steps,
+            walk_groups=walk_groups,
+            partners=tuple(partners),
+        ),
     )
     rb.meta = meta
     return rb

@@ -16,6 +16,7 @@ achieved goal of the source transition (the position the agent reached, as HER d
 ``terminated`` / ``done`` are recomputed with the reward, and the observations are rendered at
 sample time from the (relabelled) ``desired_goal``.
 """
+
 from __future__ import annotations
 
 import torch
@@ -23,39 +24,13 @@ from tensordict import TensorDictBase
 from torchrl.data import HERReplayBuffer
 from torchrl.data.replay_buffers.her import HindsightStrategy
 
-from torchrl_simmetric.data.nav2d_codec import Nav2DCodec, Nav2DDecoder
-from torchrl_simmetric.data.point_mass_codec import POSITION_SCALE, PointMassCodec
+from torchrl_simmetric.data.dataset import CODECS
+from torchrl_simmetric.data.nav2d_codec import goal_reached, sparse_goal_reward
+from torchrl_simmetric.data.point_mass_codec import WithinRadius as WithinRadius
 
 __all__ = ["GoalReplayBuffer", "goal_reached", "sparse_goal_reward", "HER_STRATEGIES"]
 
 HER_STRATEGIES = tuple(s.value for s in HindsightStrategy)
-
-
-def goal_reached(tensordict: TensorDictBase) -> torch.Tensor:
-    """bool ``[*B, 1]``: the transition ends on its desired goal (Nav2D: cells compared exactly)."""
-    reached = tensordict.get(("next", "achieved_goal")) == tensordict.get("desired_goal")
-    return reached.all(-1, keepdim=True)
-
-
-def sparse_goal_reward(tensordict: TensorDictBase) -> torch.Tensor:
-    """The Nav2D reward: 0 on reaching the goal, -1 otherwise (float32 ``[*B, 1]``)."""
-    return goal_reached(tensordict).to(torch.float32) - 1.0
-
-
-class WithinRadius:
-    """Goal test of the point mass on its stored records (positions in fixed point): the next
-    position within ``radius`` of the desired goal. Called on a tensordict, returns bool
-    ``[*B, 1]``; :meth:`reward` is the matching sparse reward."""
-
-    def __init__(self, radius: float):
-        self.radius = float(radius)
-
-    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
-        gap = tensordict.get(("next", "achieved_goal")).float() - tensordict.get("desired_goal").float()
-        return gap.norm(dim=-1, keepdim=True) <= self.radius * POSITION_SCALE
-
-    def reward(self, tensordict: TensorDictBase) -> torch.Tensor:
-        return self(tensordict).to(torch.float32) - 1.0
 
 
 class GoalReplayBuffer(HERReplayBuffer):
@@ -78,9 +53,12 @@ class GoalReplayBuffer(HERReplayBuffer):
         storage: a TorchRL 1-D storage, e.g. ``LazyTensorStorage(1_000_000)``.
 
     Keyword Args:
-        grid_size: of the Nav2D env whose transitions are stored (``env_kwargs`` instead for
-            other envs).
-        env_name: ``"nav2d"`` (default) or ``"point_mass"``.
+        grid_size: of the env whose transitions are stored (a shorthand for
+            ``env_kwargs["grid_size"]``).
+        env_name: a key of :data:`~torchrl_simmetric.data.dataset.CODECS`: ``"nav2d"`` (default)
+            or ``"point_mass"``. Its codec does what is env-specific: the records
+            (``transition_record``, ``episode_record``), the goal test and reward
+            (``goal_reached``, ``goal_reward``) and the rendering (``decoder``).
         env_kwargs: the env's constructor arguments (the point mass's rendering and goal radius).
         strategy: ``"future"`` (default), ``"final"``, ``"episode"`` or ``"random"``.
         her_ratio: share of each batch that is relabelled (default 0.8).
@@ -110,18 +88,14 @@ class GoalReplayBuffer(HERReplayBuffer):
                 f"unknown HER strategy {strategy!r}: choose one of {list(HER_STRATEGIES)} "
                 "(the paper's code relabels with the episode's final position: 'final')."
             )
+        if env_name not in CODECS:
+            raise ValueError(f"GoalReplayBuffer supports env_name {' or '.join(CODECS)}, got {env_name!r}.")
         env_kwargs = dict(env_kwargs or {})
-        if env_name == "nav2d":
-            if grid_size is not None:
-                env_kwargs["grid_size"] = grid_size
-            self.codec = Nav2DCodec(env_kwargs)
-            self.goal_fn, default_reward = goal_reached, sparse_goal_reward
-        elif env_name == "point_mass":
-            self.codec = PointMassCodec(env_kwargs)
-            within = WithinRadius(self.codec.render_kwargs["goal_radius"])
-            self.goal_fn, default_reward = within, within.reward
-        else:
-            raise ValueError(f"GoalReplayBuffer supports env_name nav2d or point_mass, got {env_name!r}.")
+        if grid_size is not None:
+            env_kwargs["grid_size"] = grid_size
+        # What is env-specific (the record, the goal test, the rendering) is the codec's.
+        self.codec = CODECS[env_name](env_kwargs)
+        self.goal_fn, default_reward = self.codec.goal_reached, self.codec.goal_reward
         super().__init__(
             reward_fn=reward_fn if reward_fn is not None else default_reward,
             her_ratio=her_ratio,
@@ -132,11 +106,7 @@ class GoalReplayBuffer(HERReplayBuffer):
         )
         # Not a buffer transform: TorchRL applies those before the relabelling, and the image
         # must show the relabelled goal.
-        if env_name == "nav2d":
-            self.decoder = Nav2DDecoder(None, show_goal=True, device=device)
-        else:
-            self.decoder = self.codec.decoder(None, device=device)
-            self.decoder.show_goal = True
+        self.decoder = self.codec.decoder(None, device=device, show_goal=True)
         self.env_name = env_name
         self._pending: dict[int, list[TensorDictBase]] = {}
         self._episodes_written = 0  # numbers the episodes of collectors that track no traj ids
@@ -190,10 +160,7 @@ class GoalReplayBuffer(HERReplayBuffer):
             episode = torch.full(flat.shape, self._episodes_written, dtype=torch.int64)
         self._episodes_written += 1
         record = self.codec.transition_record(flat, episode)
-        if self.env_name == "nav2d":
-            record.set("obstacles", flat.get("observation")[..., 0, :, :] > 0)
-        else:
-            record.set("obstacles", flat.get("layout"))
+        record.update(self.codec.episode_record(flat))  # each record carries its obstacle map
         return record.reshape(batch.shape)
 
     def state_dict(self) -> dict:
@@ -204,7 +171,8 @@ class GoalReplayBuffer(HERReplayBuffer):
         if n == self._storage.max_size:  # wrapped ring: TorchRL's full state keeps the cursor
             return {"full": super().state_dict(), "episodes_written": self._episodes_written}
         return {
-            "records": self._storage[:n].clone() if n else None, "writer": self._writer.state_dict(),
+            "records": self._storage[:n].clone() if n else None,
+            "writer": self._writer.state_dict(),
             "episodes_written": self._episodes_written,
         }
 

@@ -5,6 +5,7 @@ datasets mask the goal. So a transition is stored as small integers (agent cells
 after, goal cell, action, reward, flags) plus the index of its episode, and each episode's
 obstacle map is stored once. Sampling renders the paper's float32 images on the fly.
 """
+
 from __future__ import annotations
 
 import torch
@@ -14,7 +15,7 @@ from torchrl.envs.transforms import Transform
 from torchrl_simmetric.envs.grid import NUM_ACTIONS, move, neighbour_cells, render_observation
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
 
-__all__ = ["Nav2DCodec", "Nav2DDecoder", "PARTNER_KINDS"]
+__all__ = ["Nav2DCodec", "Nav2DDecoder", "PARTNER_KINDS", "goal_reached", "sparse_goal_reward"]
 
 #: Partner states the decoder can draw for each sample (``partners=``): the same state with
 #: one more obstacle on a random free cell, or with the agent moved one cell by a random action.
@@ -23,6 +24,17 @@ PARTNER_KINDS = ("obstacle", "move")
 
 def _cell_dtype(grid_size: int) -> torch.dtype:
     return torch.int8 if grid_size <= 127 else torch.int16
+
+
+def goal_reached(tensordict: TensorDictBase) -> torch.Tensor:
+    """bool ``[*B, 1]``: the transition ends on its desired goal (Nav2D: cells compared exactly)."""
+    reached = tensordict.get(("next", "achieved_goal")) == tensordict.get("desired_goal")
+    return reached.all(-1, keepdim=True)
+
+
+def sparse_goal_reward(tensordict: TensorDictBase) -> torch.Tensor:
+    """The Nav2D reward: 0 on reaching the goal, -1 otherwise (float32 ``[*B, 1]``)."""
+    return goal_reached(tensordict).to(torch.float32) - 1.0
 
 
 class Nav2DCodec:
@@ -64,10 +76,22 @@ class Nav2DCodec:
             batch_size=frames.batch_size,
         )
 
-    def decoder(self, episodes: TensorDictBase, device: torch.device | str | None = None, **targets) -> "Nav2DDecoder":
-        """The decoding transform; ``targets``: ``successors``, ``walk_steps``, ``walk_groups``,
-        ``partners`` (see :class:`Nav2DDecoder`)."""
-        return Nav2DDecoder(episodes.get("obstacles"), device=device, **targets)
+    def decoder(
+        self, episodes: TensorDictBase | None, device: torch.device | str | None = None, **targets
+    ) -> Nav2DDecoder:
+        """The decoding transform; ``episodes=None`` when each record carries its ``"obstacles"``;
+        ``targets``: ``show_goal``, ``successors``, ``walk_steps``, ``walk_groups``, ``partners``
+        (see :class:`Nav2DDecoder`)."""
+        obstacles = None if episodes is None else episodes.get("obstacles")
+        return Nav2DDecoder(obstacles, device=device, **targets)
+
+    def goal_reached(self, records: TensorDictBase) -> torch.Tensor:
+        """The hindsight goal test on stored records: bool ``[*B, 1]``, see :func:`goal_reached`."""
+        return goal_reached(records)
+
+    def goal_reward(self, records: TensorDictBase) -> torch.Tensor:
+        """The env's sparse reward on stored records: float32 ``[*B, 1]``, see :func:`sparse_goal_reward`."""
+        return sparse_goal_reward(records)
 
 
 class Nav2DDecoder(Transform):
@@ -140,8 +164,11 @@ class Nav2DDecoder(Transform):
         n = len(agent)
         if self.successors:
             cells = neighbour_cells(obstacles, agent)  # [N, 4, 2]
-            frames = render_observation(obstacles.repeat_interleave(NUM_ACTIONS, 0), cells.reshape(-1, 2),
-                                        None if goal is None else goal.repeat_interleave(NUM_ACTIONS, 0))
+            frames = render_observation(
+                obstacles.repeat_interleave(NUM_ACTIONS, 0),
+                cells.reshape(-1, 2),
+                None if goal is None else goal.repeat_interleave(NUM_ACTIONS, 0),
+            )
             out[("successors", "observation")] = frames.reshape(n, NUM_ACTIONS, *frames.shape[1:])
         if walk_actions is not None:  # [G, n]: sample i walks sequence i mod G
             per_sample = walk_actions[torch.arange(n, device=agent.device) % len(walk_actions)]  # [N, n]

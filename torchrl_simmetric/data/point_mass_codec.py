@@ -8,6 +8,7 @@ reading the 48 KB of images (observation and next, 2 stacked 64x64 RGB frames ea
 transition. The stored observations have the goal masked out (no
 goal disk, no goal line), as the paper's datasets do.
 """
+
 from __future__ import annotations
 
 import torch
@@ -16,7 +17,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_simmetric.envs.point_mass import EgocentricPointMassEnv, render_egocentric
 
-__all__ = ["PointMassCodec", "PointMassDecoder", "POSITION_SCALE"]
+__all__ = ["PointMassCodec", "PointMassDecoder", "POSITION_SCALE", "WithinRadius"]
 
 #: Stored positions are ``round(position * POSITION_SCALE)`` in int16 (grids up to 63 cells).
 POSITION_SCALE = 512.0
@@ -30,6 +31,22 @@ def _from_fixed(stored: torch.Tensor) -> torch.Tensor:
     return stored.to(torch.float32) / POSITION_SCALE
 
 
+class WithinRadius:
+    """Goal test of the point mass on its stored records (positions in fixed point): the next
+    position within ``radius`` of the desired goal. Called on a tensordict, returns bool
+    ``[*B, 1]``; :meth:`reward` is the matching sparse reward."""
+
+    def __init__(self, radius: float):
+        self.radius = float(radius)
+
+    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
+        gap = tensordict.get(("next", "achieved_goal")).float() - tensordict.get("desired_goal").float()
+        return gap.norm(dim=-1, keepdim=True) <= self.radius * POSITION_SCALE
+
+    def reward(self, tensordict: TensorDictBase) -> torch.Tensor:
+        return self(tensordict).to(torch.float32) - 1.0
+
+
 class PointMassCodec:
     """Turns collector batches of :class:`EgocentricPointMassEnv` into compact records and back."""
 
@@ -40,9 +57,12 @@ class PointMassCodec:
         self.env_kwargs = dict(env_kwargs)
         probe = EgocentricPointMassEnv(**{**self.env_kwargs, "image_size": 8}, seed=0)
         self.render_kwargs = dict(
-            image_size=int(self.env_kwargs.get("image_size", 64)), view_size=probe.view_size,
-            goal_radius=probe.goal_radius, agent_radius=probe.physics["agent_radius"],
+            image_size=int(self.env_kwargs.get("image_size", 64)),
+            view_size=probe.view_size,
+            goal_radius=probe.goal_radius,
+            agent_radius=probe.physics["agent_radius"],
         )
+        self._within = WithinRadius(self.render_kwargs["goal_radius"])
 
     def make_env(self, **kwargs) -> EgocentricPointMassEnv:
         return EgocentricPointMassEnv(**{**self.env_kwargs, **kwargs})
@@ -71,10 +91,19 @@ class PointMassCodec:
             batch_size=frames.batch_size,
         )
 
-    def decoder(self, episodes: TensorDictBase | None, device: torch.device | str | None = None, *,
-                successors: bool = False, walk_steps: int = 0, walk_groups: int = 1,
-                partners=()) -> "PointMassDecoder":
-        """The decoding transform; ``episodes=None`` when each record carries its ``"obstacles"``."""
+    def decoder(
+        self,
+        episodes: TensorDictBase | None,
+        device: torch.device | str | None = None,
+        *,
+        show_goal: bool = False,
+        successors: bool = False,
+        walk_steps: int = 0,
+        walk_groups: int = 1,
+        partners=(),
+    ) -> PointMassDecoder:
+        """The decoding transform; ``episodes=None`` when each record carries its ``"obstacles"``;
+        ``show_goal`` draws the goal (hindsight replay, see :class:`PointMassDecoder`)."""
         if walk_steps or partners:
             raise ValueError(
                 "point-mass datasets do not render walks or partner states yet: use multi_step.targets="
@@ -83,7 +112,18 @@ class PointMassCodec:
         obstacles = None if episodes is None else episodes.get("obstacles")
         # successors: MuJoCo run from each stored state for every action, by a one-arena env
         simulator = self.make_env(batch_size=(), seed=0, image_size=8) if successors else None
-        return PointMassDecoder(obstacles, device=device, simulator=simulator, **self.render_kwargs)
+        return PointMassDecoder(
+            obstacles, show_goal=show_goal, device=device, simulator=simulator, **self.render_kwargs
+        )
+
+    def goal_reached(self, records: TensorDictBase) -> torch.Tensor:
+        """The hindsight goal test on stored records: bool ``[*B, 1]``, the next position within
+        ``goal_radius`` of the desired goal (see :class:`WithinRadius`)."""
+        return self._within(records)
+
+    def goal_reward(self, records: TensorDictBase) -> torch.Tensor:
+        """The env's sparse reward on stored records: float32 ``[*B, 1]``, 0 within the goal radius, else -1."""
+        return self._within.reward(records)
 
 
 class PointMassDecoder(Transform):
@@ -111,8 +151,9 @@ class PointMassDecoder(Transform):
         image_size, view_size, goal_radius, agent_radius: as the env that collected the data.
     """
 
-    def __init__(self, obstacles: torch.Tensor | None, *, show_goal: bool = False, device=None, simulator=None,
-                 **render_kwargs):
+    def __init__(
+        self, obstacles: torch.Tensor | None, *, show_goal: bool = False, device=None, simulator=None, **render_kwargs
+    ):
         super().__init__()
         self.simulator = simulator
         self.obstacles = obstacles
@@ -124,8 +165,10 @@ class PointMassDecoder(Transform):
         """uint8 ``[B, 3 k, S, S]`` from positions ``[B, k, 2]``."""
         b, k, _ = positions.shape
         frames = render_egocentric(
-            obstacles.repeat_interleave(k, 0), positions.reshape(b * k, 2),
-            None if goal is None else goal.repeat_interleave(k, 0), **self.render_kwargs,
+            obstacles.repeat_interleave(k, 0),
+            positions.reshape(b * k, 2),
+            None if goal is None else goal.repeat_interleave(k, 0),
+            **self.render_kwargs,
         )
         return frames.reshape(b, 3 * k, *frames.shape[-2:])
 
@@ -172,10 +215,14 @@ class PointMassDecoder(Transform):
             velocity = flat.get("velocity").to(torch.float32)
             succ_pos, succ_vel = self.simulator.successor_states(obstacles, positions[:, -1], velocity)
             actions = succ_pos.shape[1]
-            stacked = torch.cat((positions[:, 1:].unsqueeze(1).expand(-1, actions, -1, -1),
-                                 succ_pos.to(dev).unsqueeze(2)), 2)  # [B, A, k, 2]
-            frames = self._frames(obstacles.repeat_interleave(actions, 0), stacked.flatten(0, 1),
-                                  None if shown is None else shown.repeat_interleave(actions, 0))
+            stacked = torch.cat(
+                (positions[:, 1:].unsqueeze(1).expand(-1, actions, -1, -1), succ_pos.to(dev).unsqueeze(2)), 2
+            )  # [B, A, k, 2]
+            frames = self._frames(
+                obstacles.repeat_interleave(actions, 0),
+                stacked.flatten(0, 1),
+                None if shown is None else shown.repeat_interleave(actions, 0),
+            )
             out.set(("successors", "observation"), frames.reshape(len(frames) // actions, actions, *frames.shape[1:]))
             out.set(("successors", "achieved_goal"), succ_pos.to(dev))
             out.set(("successors", "velocity"), succ_vel.to(dev))

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 from torchrl.envs import EnvBase
 
-__all__ = ["StatefulBatchedEnv", "check_batch_size", "check_int_params"]
+__all__ = ["StatefulBatchedEnv", "check_action", "check_batch_size", "check_int_params"]
 
 
 def check_batch_size(env_name: str, batch_size: Sequence[int] | torch.Size, worlds: str = "worlds") -> torch.Size:
@@ -26,6 +26,58 @@ def check_int_params(*checks: tuple[str, object, int]) -> None:
     for name, value, low in checks:
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+
+
+def check_action(
+    action: torch.Tensor | None,
+    *,
+    env_name: str,
+    batch_size: torch.Size,
+    num_actions: int,
+    device: torch.device,
+    world: str = "world",
+    hint: str = "",
+) -> torch.Tensor:
+    """A step's ``"action"`` entry as int64 ``[N]`` on ``device``, refused (with a message that
+    says what to do) when it is missing, of another shape than ``batch_size``, not of an
+    integer dtype or outside ``[0, num_actions)``.
+
+    Args:
+        action: the entry, or None when the tensordict has none.
+
+    Keyword Args:
+        env_name: the env's class name, for the messages.
+        batch_size: the env's batch size.
+        num_actions: the number of actions.
+        device: where the checked actions go.
+        world: what one element of the batch is called (``"world"``, ``"arena"``).
+        hint: put before ``int64 actions`` in the message for a missing entry.
+
+    Examples:
+        >>> check_action(torch.tensor([1, 3]), env_name="Env", batch_size=torch.Size([2]), num_actions=4,
+        ...              device=torch.device("cpu"))
+        tensor([1, 3])
+    """
+    if action is None:
+        raise KeyError(f'{env_name}.step needs an "action" entry: {hint}int64 actions in [0, {num_actions}).')
+    if tuple(action.shape) != tuple(batch_size):
+        raise ValueError(
+            f"action must have shape {tuple(batch_size)} (one int per {world}), got "
+            f"{tuple(action.shape)}: pass class indices, not one-hot vectors or a time dim."
+        )
+    if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
+        raise TypeError(f"action must be an integer tensor, got {action.dtype}: cast it with .long().")
+    action = action.reshape(-1).to(device, torch.int64)
+    if num_actions & (num_actions - 1) == 0:
+        # x & -n is non-zero exactly when x lies outside [0, n) for n a power of two: one
+        # operation instead of two comparisons on the hot path.
+        out_of_range = bool(action.bitwise_and(-num_actions).any())
+    else:
+        out_of_range = bool(((action < 0) | (action >= num_actions)).any())
+    if out_of_range:
+        bad = action[(action < 0) | (action >= num_actions)][:5].tolist()
+        raise ValueError(f"actions must lie in [0, {num_actions}), got {bad}.")
+    return action
 
 
 class StatefulBatchedEnv(EnvBase):

@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
-from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_batch_size, check_int_params
+from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_action, check_batch_size, check_int_params
 from torchrl_simmetric.envs.grid import (
     ACTION_DELTAS,
     MAX_GRID_SIZE,
@@ -260,21 +260,14 @@ class Nav2DEnv(StatefulBatchedEnv):
         return TensorDict(entries, batch_size=shape, device=self.device)
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
-        if action is None:
-            raise KeyError('Nav2DEnv.step needs an "action" entry: set td["action"] to int64 actions in [0, 4).')
-        if tuple(action.shape) != tuple(self.batch_size):
-            raise ValueError(
-                f"action must have shape {tuple(self.batch_size)} (one int per world), got "
-                f"{tuple(action.shape)}: pass class indices, not one-hot vectors or a time dim."
-            )
-        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
-            raise TypeError(f"action must be an integer tensor, got {action.dtype}: cast it with .long().")
-        action = action.reshape(self._num_worlds).to(self.device, torch.int64)
-        # x & -4 is non-zero exactly when x lies outside [0, 4) (NUM_ACTIONS is a power of two).
-        if bool(action.bitwise_and(-self.NUM_ACTIONS).any()):
-            bad = action[(action < 0) | (action >= self.NUM_ACTIONS)][:5].tolist()
-            raise ValueError(f"actions must lie in [0, {self.NUM_ACTIONS}), got {bad}.")
-        return action
+        return check_action(
+            action,
+            env_name="Nav2DEnv",
+            batch_size=self.batch_size,
+            num_actions=self.NUM_ACTIONS,
+            device=self.device,
+            hint='set td["action"] to ',
+        )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self._all_started:

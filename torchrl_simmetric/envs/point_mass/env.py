@@ -1,5 +1,5 @@
-"""The paper's Egocentric Point Mass: Nav2D's task with MuJoCo point-mass physics and an
-egocentric camera, as a batched TorchRL environment."""
+"""The Egocentric Point Mass env: Nav2D's task with MuJoCo point-mass physics and an egocentric
+camera, as a batched TorchRL environment."""
 
 from __future__ import annotations
 
@@ -11,208 +11,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
-from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_batch_size, check_int_params
-from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, distance_at
+from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_action, check_batch_size, check_int_params
+from torchrl_simmetric.envs.grid import MAX_GRID_SIZE
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
+from torchrl_simmetric.envs.point_mass import expert
+from torchrl_simmetric.envs.point_mass.mjcf import PARKED, POINT_MASS_ACTIONS, point_mass_xml
+from torchrl_simmetric.envs.point_mass.render import MujocoCamera, render_egocentric
 
-__all__ = [
-    "EgocentricPointMassEnv",
-    "POINT_MASS_ACTIONS",
-    "PALETTE",
-    "draw_goal_line",
-    "point_mass_xml",
-    "render_egocentric",
-]
-
-#: Acceleration direction of each action, (row axis, column axis): the released code's order.
-POINT_MASS_ACTIONS = ((-1, 0), (0, -1), (0, 1), (1, 0), (1, 1), (-1, -1), (-1, 1), (1, -1))
-
-#: Colours (uint8 RGB) of the egocentric image, by class.
-PALETTE = {
-    "free": (235, 235, 235),
-    "obstacle": (200, 40, 40),
-    "outside": (90, 90, 90),  # beyond the arena's walls
-    "goal": (40, 80, 220),
-    "agent": (40, 170, 60),
-    "line": (0, 0, 0),  # the goal-direction line
-}
-_CLASSES = {name: i for i, name in enumerate(PALETTE)}
-
-
-def _rgba(name: str, alpha: float = 1.0) -> str:
-    return " ".join(f"{v / 255:.6f}" for v in PALETTE[name]) + f" {alpha}"
-
-
-#: Where unused obstacle boxes wait: far below the floor, out of reach and out of view.
-PARKED = (-100.0, -100.0, -50.0)
-
-
-def point_mass_xml(
-    grid_size: int,
-    *,
-    num_boxes: int,
-    agent_radius: float,
-    mass: float,
-    damping: float,
-    gear: float,
-    timestep: float,
-    view_size: float = 6.0,
-    goal_radius: float = 0.5,
-) -> str:
-    """MJCF of the arena: a planar point mass (two slide joints with damping, one motor each),
-    four walls around ``[0, G] x [0, G]`` and ``num_boxes`` unit obstacle boxes on mocap bodies,
-    parked out of reach below the floor. At reset each arena moves as many boxes as its layout
-    has obstacle cells onto those cells (``MjData.mocap_pos``), so one model, compiled once,
-    serves every arena, and the collision search only sees the boxes an arena can use.
-
-    For MuJoCo's own camera (``renderer="mujoco"``) the model also holds floor planes, a goal
-    disk and an orthographic camera riding on the agent, looking down with the image rows
-    along the row axis, lit by a pure ambient headlight so that the colours are
-    :data:`PALETTE`'s."""
-    g = float(grid_size)
-    half = g / 2
-    walls = [
-        (half, -0.5, half + 1, 0.5),
-        (half, g + 0.5, half + 1, 0.5),  # x = row axis, y = col axis
-        (-0.5, half, 0.5, half + 1),
-        (g + 0.5, half, 0.5, half + 1),
-    ]
-    wall_xml = "\n".join(
-        f'    <geom name="wall{i}" type="box" pos="{x} {y} 0" size="{sx} {sy} 0.5" rgba="{_rgba("outside")}"/>'
-        for i, (x, y, sx, sy) in enumerate(walls)
-    )
-    parked = " ".join(str(v) for v in PARKED)
-    cell_xml = "\n".join(
-        f'    <body name="obstacle_{k}" mocap="true" pos="{parked}">'
-        f'<geom type="box" size="0.5 0.5 0.5" rgba="{_rgba("obstacle")}"/></body>'
-        for k in range(num_boxes)
-    )
-    return f"""<mujoco model="egocentric_point_mass">
-  <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>
-  <visual>
-    <headlight ambient="1 1 1" diffuse="0 0 0" specular="0 0 0"/>
-    <quality shadowsize="0" offsamples="0"/>
-  </visual>
-  <worldbody>
-    <geom name="outside" type="plane" pos="{half} {half} -1" size="{g + 2 * view_size} {g + 2 * view_size} 0.1"
-          contype="0" conaffinity="0" rgba="{_rgba("outside")}"/>
-    <geom name="floor" type="plane" pos="{half} {half} -0.5" size="{half} {half} 0.1"
-          contype="0" conaffinity="0" rgba="{_rgba("free")}"/>
-    <body name="goal" mocap="true" pos="0.5 0.5 -0.49">
-      <geom type="cylinder" size="{goal_radius} 0.005" contype="0" conaffinity="0" rgba="{_rgba("goal")}"/>
-    </body>
-{wall_xml}
-{cell_xml}
-    <body name="agent">
-      <joint name="row" type="slide" axis="1 0 0" damping="{damping}"/>
-      <joint name="col" type="slide" axis="0 1 0" damping="{damping}"/>
-      <geom name="agent" type="sphere" size="{agent_radius}" mass="{mass}" rgba="{_rgba("agent")}"/>
-      <camera name="egocentric" pos="0 0 5" xyaxes="0 1 0 -1 0 0" projection="orthographic" fovy="{view_size}"/>
-    </body>
-  </worldbody>
-  <actuator>
-    <motor joint="row" gear="{gear}" ctrlrange="-1 1" ctrllimited="true"/>
-    <motor joint="col" gear="{gear}" ctrlrange="-1 1" ctrllimited="true"/>
-  </actuator>
-</mujoco>
-"""
-
-
-def render_egocentric(
-    obstacles: torch.Tensor,
-    position: torch.Tensor,
-    goal: torch.Tensor | None,
-    *,
-    image_size: int = 64,
-    view_size: float = 6.0,
-    goal_radius: float = 0.5,
-    agent_radius: float = 0.3,
-) -> torch.Tensor:
-    """Egocentric RGB frames of a batch of arenas: uint8 ``[N, 3, S, S]``.
-
-    A vectorised rasteriser of the known geometry. Each pixel centre is mapped to arena
-    coordinates (the agent at the image centre, image rows along the arena's row axis, a
-    square window of ``view_size`` cells) and coloured (:data:`PALETTE`) by what lies there:
-    the cell's obstacle or free floor, or the outside of the walls; then the goal disk, the
-    agent disk, and a one-pixel black line from the centre towards the goal (as long as the
-    distance to the goal, or the window, allows) are drawn over it. ``goal=None`` draws
-    neither goal nor line (the datasets' masked observations).
-
-    Args:
-        obstacles: bool ``[N, G, G]`` obstacle cells.
-        position: float ``[N, 2]`` agent positions (row, col) in cell units.
-        goal: float ``[N, 2]`` goal positions, or None.
-    """
-    n, size = obstacles.shape[0], obstacles.shape[-1]
-    dev, s = position.device, image_size
-    pixel = view_size / s
-    offsets = (torch.arange(s, device=dev, dtype=torch.float32) + 0.5) * pixel - view_size / 2
-    position = position.to(torch.float32)
-    row = position[:, 0, None] + offsets  # [N, S] arena row of each image row
-    col = position[:, 1, None] + offsets  # [N, S] arena column of each image column
-    colours = torch.tensor(list(PALETTE.values()), dtype=torch.uint8, device=dev)
-    # The view is axis-aligned: a pixel's cell row depends on its image row only and its cell
-    # column on its image column, so the floor is the cells' colours (padded with the outside
-    # colour) with their columns gathered ([N, 3, wide, S], small), then whole pixel rows
-    # picked by one index_select (row copies, several times faster than a per-pixel gather).
-    pad = int(view_size / 2) + 2
-    wide = size + 2 * pad
-    cell_rgb = colours[_CLASSES["outside"]].view(1, 3, 1, 1).repeat(n, 1, wide, wide)
-    inner = torch.where(
-        obstacles.to(dev).unsqueeze(1),
-        colours[_CLASSES["obstacle"]].view(1, 3, 1, 1),
-        colours[_CLASSES["free"]].view(1, 3, 1, 1),
-    )
-    cell_rgb[:, :, pad:-pad, pad:-pad] = inner
-    r = (row.floor().long() + pad).clamp(0, wide - 1)
-    c = (col.floor().long() + pad).clamp(0, wide - 1)
-    columns = cell_rgb.gather(3, c.view(n, 1, 1, s).expand(n, 3, wide, s))  # [N, 3, wide, S]
-    first_row = (torch.arange(n * 3, device=dev) * wide).view(n, 3, 1)  # of each (arena, channel)
-    image = columns.view(n * 3 * wide, s).index_select(0, (first_row + r.view(n, 1, s)).view(-1)).view(n, 3, s, s)
-    flat = image.view(n, 3, s * s)
-    centre = (s // 2) * s + s // 2  # pixels to skip are sent here; the agent and line cover it
-    if goal is not None:
-        # The goal disk: only the pixels of a small box around it are tested, then painted.
-        goal = goal.to(dev, torch.float32)
-        box = int(2 * goal_radius / pixel) + 3
-        rel = (goal - position + view_size / 2) / pixel - 0.5  # goal centre in pixel units [N, 2]
-        corner = (rel - goal_radius / pixel).floor().long()  # [N, 2]
-        steps = torch.arange(box, device=dev)
-        i = corner[:, :1] + steps  # [N, box]
-        j = corner[:, 1:] + steps
-        near = (i.unsqueeze(-1) - rel[:, :1, None]).square() + (j.unsqueeze(-2) - rel[:, 1:, None]).square()
-        inside = near <= (goal_radius / pixel) ** 2
-        inside &= ((i >= 0) & (i < s)).unsqueeze(-1) & ((j >= 0) & (j < s)).unsqueeze(-2)
-        index = torch.where(inside, i.unsqueeze(-1) * s + j.unsqueeze(-2), centre).view(n, 1, -1)
-        flat.scatter_(
-            2,
-            index.expand(n, 3, -1),
-            colours[_CLASSES["goal"]].view(1, 3, 1).expand(n, 3, index.shape[-1]).contiguous(),
-        )
-    agent = (offsets.view(-1, 1).square() + offsets.view(1, -1).square() <= agent_radius**2).flatten()
-    flat[:, :, agent.nonzero().flatten()] = colours[_CLASSES["agent"]].view(1, 3, 1)
-    if goal is not None:
-        draw_goal_line(image, position, goal, view_size=view_size)
-    return image
-
-
-def draw_goal_line(image: torch.Tensor, position: torch.Tensor, goal: torch.Tensor, *, view_size: float) -> None:
-    """Draw, in place, a one-pixel black line from the centre of egocentric frames
-    (uint8 ``[N, 3, S, S]``) towards ``goal``, as long as the distance to the goal or the window
-    allows (sampled every half pixel)."""
-    n, _, s, _ = image.shape
-    dev, pixel = image.device, view_size / s
-    towards = goal.to(dev, torch.float32) - position.to(dev, torch.float32)
-    length = towards.norm(dim=-1, keepdim=True)  # [N, 1]
-    unit = towards / length.clamp_min(1e-6)
-    t = torch.arange(0, 2 * s, device=dev, dtype=torch.float32) * (pixel / 2)
-    t = torch.minimum(t, length.clamp(max=view_size))  # points past the end repeat the last one
-    i = ((t * unit[:, :1] + view_size / 2) / pixel).floor().long()
-    j = ((t * unit[:, 1:] + view_size / 2) / pixel).floor().long()
-    on = (i >= 0) & (i < s) & (j >= 0) & (j < s)
-    centre = (s // 2) * s + s // 2
-    index = torch.where(on, i * s + j, torch.full_like(i, centre))  # off-image points -> centre
-    image.view(n, 3, s * s).scatter_(2, index.unsqueeze(1).expand(n, 3, -1), 0)  # the line is black
+__all__ = ["EgocentricPointMassEnv"]
 
 
 class EgocentricPointMassEnv(StatefulBatchedEnv):
@@ -429,7 +235,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             for k in range(self._num_boxes)
         ]
         self._goal_mocap = int(mocap[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "goal")])
-        self._camera = None  # a mujoco.Renderer, made on first use (renderer="mujoco")
+        self._camera = None  # a MujocoCamera, made on first use (renderer="mujoco")
         self._controls = np.asarray(POINT_MASS_ACTIONS, dtype=np.float64)
         self._obstacles = torch.zeros(n, g, g, dtype=torch.bool)
         self._goal = torch.zeros(n, 2)
@@ -507,21 +313,15 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     def render_mujoco(self, idx: torch.Tensor | None = None) -> torch.Tensor:
         """Frames of arenas ``idx`` from MuJoCo's own orthographic camera on the agent (an
         OpenGL context is needed: ``MUJOCO_GL=egl`` on a headless machine), with the goal line
-        drawn over them as :func:`render_egocentric` draws it: uint8 ``[n, 3, S, S]``. Slow on a
-        CPU (software OpenGL); the torch rasteriser is the default."""
+        drawn over them as :func:`render_egocentric` draws it (see
+        :class:`~torchrl_simmetric.envs.point_mass.render.MujocoCamera`): uint8 ``[n, 3, S, S]``.
+        Slow on a CPU (software OpenGL); the torch rasteriser is the default."""
         idx = torch.arange(self._num_worlds) if idx is None else idx
         if self._camera is None:
-            self._camera = mujoco.Renderer(self._model, self.image_size, self.image_size)
-        frames = []
-        for i in idx.tolist():
-            # After mj_step the poses are those before the last integration: bring them to qpos.
-            mujoco.mj_kinematics(self._model, self._datas[i])
-            self._camera.update_scene(self._datas[i], camera="egocentric")
-            frames.append(torch.from_numpy(self._camera.render().copy()).permute(2, 0, 1))
-        image = torch.stack(frames).to(self.device)
+            self._camera = MujocoCamera(self._model, self.image_size)
         position = torch.from_numpy(self._qpos[idx.numpy()]).float().to(self.device)
-        draw_goal_line(image, position, self._goal[idx].to(self.device), view_size=self.view_size)
-        return image
+        datas = [self._datas[i] for i in idx.tolist()]
+        return self._camera(datas, position, self._goal[idx].to(self.device), view_size=self.view_size)
 
     def _output(self, **entries) -> TensorDictBase:
         dev, shape = self.device, self.batch_size
@@ -541,22 +341,14 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
         )
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
-        if action is None:
-            raise KeyError(
-                f'EgocentricPointMassEnv.step needs an "action" entry: int64 actions in [0, {self.NUM_ACTIONS}).'
-            )
-        if tuple(action.shape) != tuple(self.batch_size):
-            raise ValueError(
-                f"action must have shape {tuple(self.batch_size)} (one int per arena), got "
-                f"{tuple(action.shape)}: pass class indices, not one-hot vectors or a time dim."
-            )
-        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
-            raise TypeError(f"action must be an integer tensor, got {action.dtype}: cast it with .long().")
-        action = action.reshape(self._num_worlds).cpu().to(torch.int64)
-        bad = (action < 0) | (action >= self.NUM_ACTIONS)
-        if bool(bad.any()):
-            raise ValueError(f"actions must lie in [0, {self.NUM_ACTIONS}), got {action[bad][:5].tolist()}.")
-        return action
+        return check_action(
+            action,
+            env_name="EgocentricPointMassEnv",
+            batch_size=self.batch_size,
+            num_actions=self.NUM_ACTIONS,
+            device=torch.device("cpu"),  # the physics runs on the CPU
+            world="arena",
+        )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not bool(self._started.all()):
@@ -622,14 +414,9 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
 
     # ------------------------------------------------------------------ expert
     def expert_action(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """The action that best follows a shortest cell path to the goal, for every arena.
-
-        Waypoints come from the BFS distance field of the episode's cell grid (computed when
-        the layout was drawn): the target is the centre of the neighbouring cell one step
-        closer to the goal, or the goal itself from the goal's cell. The controller wants a
-        velocity of top speed towards the target (slowing down within a cell of the goal) and
-        picks, among the 8 accelerations, the one whose velocity after this step, predicted
-        with the damped point-mass dynamics, is closest to it.
+        """The action that best follows a shortest cell path to the goal, for every arena: the
+        controller of :func:`~torchrl_simmetric.envs.point_mass.expert.expert_action`, on the
+        BFS distance fields computed when the layouts were drawn.
 
         The expert acts on the env's current arenas: ``tensordict`` must be the env's latest
         output (its ``"achieved_goal"`` / ``"velocity"`` are read; the obstacle map is the
@@ -647,27 +434,17 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
                 "expert_action needs the env's current state: pass the tensordict the env last returned "
                 "(reset() or step()['next']), not a stored or edited one."
             )
-        g = self.grid_size
-        cell = position.floor().long().clamp(0, g - 1)
-        deltas = torch.tensor(ACTION_DELTAS, dtype=torch.int64)
-        neighbours = cell.unsqueeze(1) + deltas  # [N, 4, 2]
-        on_grid = ((neighbours >= 0) & (neighbours < g)).all(-1)
-        dist = distance_at(self._reached, self._planes, neighbours.clamp(0, g - 1), width=g)
-        dist = torch.where(on_grid, dist, torch.full_like(dist, g * g + 1))
-        best = dist.argmin(-1)
-        target = neighbours[torch.arange(len(cell)), best].float() + 0.5
-        at_goal_cell = (cell == self._goal_cell).all(-1, keepdim=True)
-        target = torch.where(at_goal_cell, self._goal, target)
-
-        damping, mass, gear = self.physics["damping"], self.physics["mass"], self.physics["gear"]
-        top = gear / damping
-        offset = target - position
-        gap = offset.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-        to_goal = (self._goal - position).norm(dim=-1, keepdim=True)
-        speed = top * torch.clamp(to_goal / 1.0, max=1.0).clamp_min(0.3)
-        wanted = offset / gap * speed  # [N, 2]
-        decay = float(np.exp(-damping / mass * self.step_seconds))
-        terminal = torch.tensor(POINT_MASS_ACTIONS, dtype=torch.float32) * top  # [8, 2]
-        predicted = terminal + (velocity.unsqueeze(1) - terminal) * decay  # [N, 8, 2]
-        error = (predicted - wanted.unsqueeze(1)).norm(dim=-1)
-        return error.argmin(-1).reshape(shape).to(self.device)
+        action = expert.expert_action(
+            position,
+            velocity,
+            self._goal,
+            goal_cell=self._goal_cell,
+            reached=self._reached,
+            planes=self._planes,
+            grid_size=self.grid_size,
+            damping=self.physics["damping"],
+            mass=self.physics["mass"],
+            gear=self.physics["gear"],
+            step_seconds=self.step_seconds,
+        )
+        return action.reshape(shape).to(self.device)
