@@ -1,7 +1,7 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default took 12.5 min with bf16 on an earlier session's 2-core CPU (where bf16 ran faster); ~30 min
-# in fp32 on a Xeon @ 2.00GHz without bf16 (estimated from bench_pretrain). preset=paper: the paper's budget.
+# The default took 12.5 min with bf16 on an earlier session's 2-core CPU (where bf16 ran faster); ~30-47 min
+# in fp32 on a Xeon @ 2.00GHz without bf16 (estimated from bench_pretrain and bench_objectives). preset=paper: the paper's budget.
 defaults:
   - _self_
   - env: nav2d
