@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import EnvBase
 
 __all__ = ["StatefulBatchedEnv", "check_action", "check_batch_size", "check_int_params"]
@@ -98,3 +99,13 @@ class StatefulBatchedEnv(EnvBase):
         tensordict.pop("_reset")
         tensordict.update(tensordict_reset)  # entries absent from the reset output stay as they were
         return tensordict
+
+
+def goal_task_specs(num_actions: int, shape: torch.Size, device) -> tuple[Categorical, Bounded, Composite]:
+    """The action, reward and done specs both navigation envs share: one int64 action index,
+    a reward in [-1, 0] and the done / terminated / truncated flags, for batch ``shape``."""
+    action = Categorical(num_actions, shape=shape, dtype=torch.int64, device=device)
+    reward = Bounded(-1.0, 0.0, shape=(*shape, 1), dtype=torch.float32, device=device)
+    flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device)
+    done = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=device)
+    return action, reward, done

@@ -6,9 +6,15 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite
+from torchrl.data import Bounded, Composite
 
-from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_action, check_batch_size, check_int_params
+from torchrl_simmetric.envs.common import (
+    StatefulBatchedEnv,
+    check_action,
+    check_batch_size,
+    check_int_params,
+    goal_task_specs,
+)
 from torchrl_simmetric.envs.grid import (
     ACTION_DELTAS,
     MAX_GRID_SIZE,
@@ -164,10 +170,7 @@ class Nav2DEnv(StatefulBatchedEnv):
             shape=shape,
             device=dev,
         )
-        self.action_spec = Categorical(self.NUM_ACTIONS, shape=shape, dtype=torch.int64, device=dev)
-        self.reward_spec = Bounded(-1.0, 0.0, shape=(*shape, 1), dtype=torch.float32, device=dev)
-        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
-        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev)
+        self.action_spec, self.reward_spec, self.done_spec = goal_task_specs(self.NUM_ACTIONS, shape, dev)
 
     def _allocate_state(self) -> None:
         n, size, dev = self._num_worlds, self.grid_size, self.device

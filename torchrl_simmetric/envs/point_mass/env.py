@@ -11,7 +11,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
-from torchrl_simmetric.envs.common import StatefulBatchedEnv, check_action, check_batch_size, check_int_params
+from torchrl_simmetric.envs.common import (
+    StatefulBatchedEnv,
+    check_action,
+    check_batch_size,
+    check_int_params,
+    goal_task_specs,
+)
 from torchrl_simmetric.envs.grid import MAX_GRID_SIZE
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 from torchrl_simmetric.envs.point_mass import expert
@@ -214,10 +220,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             shape=shape,
             device=dev,
         )
-        self.action_spec = Categorical(self.NUM_ACTIONS, shape=shape, dtype=torch.int64, device=dev)
-        self.reward_spec = Bounded(-1.0, 0.0, shape=(*shape, 1), dtype=torch.float32, device=dev)
-        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
-        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev)
+        self.action_spec, self.reward_spec, self.done_spec = goal_task_specs(self.NUM_ACTIONS, shape, dev)
 
     def _build_physics(self) -> None:
         n, g = self._num_worlds, self.grid_size
