@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from torchrl_simmetric.objectives._inputs import no_value_estimator
+
 __all__ = ["TransitionLoss"]
 
 
@@ -30,3 +32,20 @@ class TransitionLoss(LossModule):
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """No value estimator: nothing to forward the keys to."""
+
+    _out_keys: list[NestedKey] | None = None  # set by select_out_keys
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        """The entries :meth:`forward` writes: loss terms, then diagnostics."""
+        return self._default_out_keys() if self._out_keys is None else self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, values) -> None:  # select_out_keys
+        self._out_keys = list(values)
+
+    def _default_out_keys(self) -> list[NestedKey]:
+        raise NotImplementedError
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        raise no_value_estimator(self)

@@ -9,7 +9,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import TensorSpec
 
-from torchrl_simmetric.objectives._inputs import action_indices, batch_shape, no_value_estimator, read, spec_encoding
+from torchrl_simmetric.objectives._inputs import action_indices, batch_shape, read, spec_encoding
 from torchrl_simmetric.objectives.common import TransitionLoss
 
 __all__ = ["InverseDynamicsLoss"]
@@ -103,21 +103,9 @@ class InverseDynamicsLoss(TransitionLoss):
         self.convert_to_functional(inverse_model, "inverse_model")
         self.forward_model = forward_model
         self.forward_coef = float(forward_coef)
-        self._out_keys = None
 
-    @property
-    def out_keys(self) -> list[NestedKey]:
-        """The entries :meth:`forward` writes: loss terms, then diagnostics."""
-        if self._out_keys is None:
-            return ["loss_inverse"] + (["loss_forward"] if self.forward_model is not None else []) + ["accuracy"]
-        return self._out_keys
-
-    @out_keys.setter
-    def out_keys(self, values) -> None:  # select_out_keys
-        self._out_keys = list(values)
-
-    def make_value_estimator(self, value_type=None, **hyperparams):
-        raise no_value_estimator(self)
+    def _default_out_keys(self) -> list[NestedKey]:
+        return ["loss_inverse"] + (["loss_forward"] if self.forward_model is not None else []) + ["accuracy"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys

@@ -16,7 +16,6 @@ from torchrl_simmetric.objectives._inputs import (
     action_indices,
     batch_shape,
     key_str,
-    no_value_estimator,
     read,
     spec_encoding,
 )
@@ -376,7 +375,6 @@ class RecursiveMetricLoss(TransitionLoss):
         self.base_scale = base_scale
         self.partners = {name: float(weight) for name, weight in partners.items()}
         self.partner_rows = None if partner_rows is None else int(partner_rows)
-        self._out_keys = None
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -391,24 +389,13 @@ class RecursiveMetricLoss(TransitionLoss):
             out.append((*root, name))
         return out
 
-    @property
-    def out_keys(self) -> list[NestedKey]:
-        """The entries :meth:`forward` writes: loss terms, then diagnostics."""
-        if self._out_keys is not None:
-            return self._out_keys
+    def _default_out_keys(self) -> list[NestedKey]:
         out = ["loss_metric"] + (["loss_forward"] if self.targets == "latent_model" else [])
         out += [f"loss_{name}_pairs" for name in self.partners]
         out += ["target_distance", "latent_distance"]
         for name in self.partners:
             out += [f"{name}_target_distance", f"{name}_latent_distance"]
         return out
-
-    @out_keys.setter
-    def out_keys(self, values) -> None:  # select_out_keys
-        self._out_keys = list(values)
-
-    def make_value_estimator(self, value_type=None, **hyperparams):
-        raise no_value_estimator(self)
 
     # ------------------------------------------------------------------ reading the batch
     def _read(self, tensordict: TensorDictBase, field: str, why: str, root: NestedKey = ()) -> torch.Tensor:
