@@ -83,27 +83,10 @@ def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     assert set(results) == {"multi_step", "single_step", "none"} and results["none"]["seeds"] == 2
 
 
-def test_reproduce_takes_a_launcher_without_n_jobs(tmp_path):
-    """Another Hydra launcher (a cluster's submitit_slurm has no n_jobs; here the basic one)
-    gets the sweep without the joblib-only option."""
-    out = tmp_path / "rep_basic"
-    dqn = ["total_steps=40", "warmup_steps=20", "eval.every=40", "eval.episodes=2"]
-    proc = run_recipe(
-        "reproduce.py",
-        f"out_dir={out}",
-        "launcher=basic",
-        "seeds=[0]",
-        "inits=[none]",
-        *TINY_NAV2D,
-        list_override("pretrain_overrides", TINY_PRETRAIN),
-        list_override("dqn_overrides", dqn),
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "hydra.launcher.n_jobs" not in proc.stdout
-    assert (out / "dqn" / "none_0" / "summary.json").exists() and (out / "figure2.png").exists()
-
-
-def test_reproduce_runs_on_the_point_mass(tmp_path):
+def test_reproduce_runs_on_the_point_mass_with_a_launcher_without_n_jobs(tmp_path):
+    """The point mass end to end, through another Hydra launcher (a cluster's submitit_slurm has
+    no n_jobs; here the basic one, which runs the sweep in one process) that gets the sweep
+    without the joblib-only option."""
     out = tmp_path / "rep_pm"
     pretrain = [
         "num_transitions=1200",
@@ -128,8 +111,8 @@ def test_reproduce_runs_on_the_point_mass(tmp_path):
         "reproduce.py",
         "env=point_mass",
         f"out_dir={out}",
+        "launcher=basic",
         "seeds=[0]",
-        "n_jobs=2",
         "env.grid_size=6",
         "env.num_obstacles=3",
         "env.min_goal_dist=3",
@@ -141,6 +124,7 @@ def test_reproduce_runs_on_the_point_mass(tmp_path):
         list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "hydra.launcher.n_jobs" not in proc.stdout
     for name in ("figure2.png", "results.md", "pretrain/figure5.png", "dqn/multi_step_0/summary.json"):
         assert (out / name).exists(), name
     summary = json.loads((out / "dqn" / "none_0" / "summary.json").read_text())

@@ -340,6 +340,7 @@ def fidelity_yardstick(
     goal = None if goal is None else goal.cpu()
     n, height, width = obstacles.shape
     batch_size = batch_size or max(64, 131_072 // (height * width))  # 2^17 pixels a chunk: cache-friendlier
+    solve = {"gamma": gamma, "action_reduction": action_reduction, "tol": tol, "batch_size": batch_size}
     gen = torch.Generator().manual_seed(seed)
     rel = {key: torch.full((n, max_distance), math.nan, dtype=torch.float64) for key in ("exact", "phi", "psi")}
     num_cells = torch.zeros(max_distance, dtype=torch.int64)
@@ -350,80 +351,17 @@ def fidelity_yardstick(
         neighbours = _one_move_cells(grid, where)
         if not len(neighbours):
             continue  # the agent is boxed in: no unit
-        # The cells: up to cells_per_distance free non-goal cells at each distance, drawn at random.
-        free = (~grid).nonzero()
-        dist = (free - where).abs().sum(-1)
-        keep = dist > 0 if goal is None else (dist > 0) & (free != goal[i]).any(-1)
-        picks, ring = [], []
-        for d in range(1, max_distance + 1):
-            cand = free[keep & (dist == d)]
-            pick = cand[torch.randperm(len(cand), generator=gen)[:cells_per_distance]]
-            picks.append(pick)
-            ring += [d - 1] * len(pick)
-        cells, ring = torch.cat(picks), torch.tensor(ring, dtype=torch.int64)
-
-        # psi on map M and its fixed point (the unit, and a warm start for the cross solves).
-        mdp = _agent_mdp(grid, where)
-        z_m = (
-            encode(
-                base_encoder,
-                render_observation(grid.expand(len(mdp[0]), height, width), mdp[0], None),
-                batch_size=batch_size,
-                autocast=False,
-            )
-            .cpu()
-            .double()
-        )
-        c_m = torch.cdist(z_m, z_m, p=1)
-        d_m = exact_cross_metric(
-            mdp[1],
-            mdp[1],
-            c_m,
-            gamma=gamma,
-            action_reduction=action_reduction,
-            tol=tol * float(c_m.max().clamp_min(1e-12)),
-        )
-        near = mdp[3][neighbours[:, 0] * width + neighbours[:, 1]]
-        unit_exact = float(d_m[mdp[2], near].mean())
-        unit_psi = float(c_m[mdp[2], near].mean())
-        exact, z_added = _cross_attention(
-            base_encoder,
-            grid,
-            where,
-            cells,
-            gamma=gamma,
-            action_reduction=action_reduction,
-            tol=tol,
-            batch_size=batch_size,
-            base=(mdp, z_m, d_m),
-        )
-        psi_att = (z_added - z_m[mdp[2]]).abs().sum(-1)
-
-        # phi: the state, its one-move neighbours and the changed states, in one float32 pass.
-        views = torch.cat(
-            (
-                render_observation(
-                    grid.expand(1 + len(neighbours), height, width), torch.cat((where.view(1, 2), neighbours)), None
-                ),
-                render_observation(
-                    torch.stack([_with_obstacle(grid, c) for c in cells.tolist()]) if len(cells) else grid[:0],
-                    where.expand(len(cells), 2),
-                    None,
-                ),
-            )
-        )
-        z_phi = encode(encoder, views, batch_size=batch_size, autocast=False).cpu().double()
-        gaps = (z_phi[1:] - z_phi[0]).abs().sum(-1)
-        unit_phi = float(gaps[: len(neighbours)].mean())
-        phi_att = gaps[len(neighbours) :]
+        cells, ring = _pick_cells(grid, where, None if goal is None else goal[i], max_distance, cells_per_distance, gen)
+        (unit_exact, unit_psi), (exact, psi_att) = _exact_and_psi_attention(base_encoder, grid, where, cells, **solve)
+        unit_phi, phi_att = _encoder_attention(encoder, grid, where, neighbours, cells, batch_size)
         units[i] = torch.tensor([unit_exact, unit_phi, unit_psi], dtype=torch.float64)
 
         valid = exact > 1e-6 * unit_exact
-        num_cells += torch.bincount(ring[valid], minlength=max_distance)
+        counts = torch.bincount(ring[valid], minlength=max_distance)
+        num_cells += counts
         excluded += torch.bincount(ring[~valid], minlength=max_distance)
         for key, att, unit in (("exact", exact, unit_exact), ("phi", phi_att, unit_phi), ("psi", psi_att, unit_psi)):
             sums = torch.zeros(max_distance, dtype=torch.float64).index_add_(0, ring[valid], att[valid] / unit)
-            counts = torch.bincount(ring[valid], minlength=max_distance)
             rel[key][i] = (sums / counts).masked_fill(counts == 0, math.nan)
     return {
         "exact_rel": rel["exact"],
@@ -433,6 +371,68 @@ def fidelity_yardstick(
         "excluded": excluded,
         "units": units,
     }
+
+
+def _pick_cells(grid, where, goal, max_distance: int, per_distance: int, gen) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to ``per_distance`` random free non-goal cells at each L1 distance ``1..max_distance``
+    from the agent: ``cells [K, 2]`` and ``ring [K]`` (distance - 1)."""
+    free = (~grid).nonzero()
+    dist = (free - where).abs().sum(-1)
+    keep = dist > 0 if goal is None else (dist > 0) & (free != goal).any(-1)
+    picks, ring = [], []
+    for d in range(1, max_distance + 1):
+        cand = free[keep & (dist == d)]
+        pick = cand[torch.randperm(len(cand), generator=gen)[:per_distance]]
+        picks.append(pick)
+        ring += [d - 1] * len(pick)
+    return torch.cat(picks), torch.tensor(ring, dtype=torch.int64)
+
+
+def _exact_and_psi_attention(base_encoder, grid, where, cells, *, gamma, action_reduction, tol, batch_size):
+    """The exact fixed point's and psi's attention to each of ``cells`` and their one-move units:
+    ``((unit_exact, unit_psi), (exact [K], psi [K]))``. psi on map M and its own fixed point give
+    the units (and a warm start for the cross solves)."""
+    height, width = grid.shape
+    mdp = _agent_mdp(grid, where)
+    views = render_observation(grid.expand(len(mdp[0]), height, width), mdp[0], None)
+    z_m = encode(base_encoder, views, batch_size=batch_size, autocast=False).cpu().double()
+    c_m = torch.cdist(z_m, z_m, p=1)
+    d_m = exact_cross_metric(
+        mdp[1], mdp[1], c_m, gamma=gamma, action_reduction=action_reduction, tol=tol * float(c_m.max().clamp_min(1e-12))
+    )
+    neighbours = _one_move_cells(grid, where)
+    near = mdp[3][neighbours[:, 0] * width + neighbours[:, 1]]
+    units = (float(d_m[mdp[2], near].mean()), float(c_m[mdp[2], near].mean()))
+    exact, z_added = _cross_attention(
+        base_encoder,
+        grid,
+        where,
+        cells,
+        gamma=gamma,
+        action_reduction=action_reduction,
+        tol=tol,
+        batch_size=batch_size,
+        base=(mdp, z_m, d_m),
+    )
+    return units, (exact, (z_added - z_m[mdp[2]]).abs().sum(-1))
+
+
+def _encoder_attention(encoder, grid, where, neighbours, cells, batch_size: int) -> tuple[float, torch.Tensor]:
+    """An encoder's one-move unit (mean l1 gap to the agent's free neighbours) and its attention
+    to each of ``cells`` (the gap to the state with that obstacle added): the state, its
+    neighbours and the changed states go through one float32 pass."""
+    height, width = grid.shape
+    moved = render_observation(
+        grid.expand(1 + len(neighbours), height, width), torch.cat((where.view(1, 2), neighbours)), None
+    )
+    added = render_observation(
+        torch.stack([_with_obstacle(grid, c) for c in cells.tolist()]) if len(cells) else grid[:0],
+        where.expand(len(cells), 2),
+        None,
+    )
+    z = encode(encoder, torch.cat((moved, added)), batch_size=batch_size, autocast=False).cpu().double()
+    gaps = (z[1:] - z[0]).abs().sum(-1)
+    return float(gaps[: len(neighbours)].mean()), gaps[len(neighbours) :]
 
 
 def _geometric_mean(values: torch.Tensor, floor: float) -> float:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -21,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+import yaml  # noqa: E402
 
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
@@ -198,6 +199,17 @@ def yardstick_report(
             for k in ("exact_rel", "phi_rel", "psi_rel")
         },
     }
+    record["corridor"] = _corridor_record(psi, env_kwargs, corridor_phi, num_states, gamma, action_reduction, seed)
+    record["seconds"] = round(time.perf_counter() - started, 1)
+    record["table"] = yardstick_table(summary, raw["num_cells"], raw["excluded"])
+    if progress:
+        _print_yardstick(record, summary)
+    return record
+
+
+def _corridor_record(psi, env_kwargs, corridor_phi, num_states, gamma, action_reduction, seed) -> dict:
+    """Fig. 4's outside / blocking ratio of phi (given) and of the exact metric on psi (up to 4
+    clear corridors; grids of 8 cells and more)."""
     size = int(env_kwargs["grid_size"])
     corridor = {"phi": None if corridor_phi is None else corridor_phi["ratio"], "exact": None}
     if size >= 8:
@@ -214,56 +226,49 @@ def yardstick_report(
             action_reduction=action_reduction,
         )
         corridor.update(exact=exact["ratio"], exact_detail=exact)
-    record["corridor"] = corridor
-    record["seconds"] = round(time.perf_counter() - started, 1)
-    record["table"] = yardstick_table(summary, raw["num_cells"], raw["excluded"])
-    if progress:
+    return corridor
 
-        def fmt(v, spec=".3g"):
-            return "n/a" if v is None else format(v, spec)
 
-        print(
-            f"Yardstick of phi's fidelity: obstacle attention of phi and of the exact metric on psi (eq. 2, "
-            f"gamma={gamma}, {action_reduction}), each in units of its distance to the same state with the agent "
-            f"moved one cell; geometric means over {num_states} states, up to {cells_per_distance} cells per "
-            "distance (excluded: exact attention ~0):"
-        )
-        print(record["table"])
-        print(
-            f"worst |log2(phi/exact)| over L1 1-6: {fmt(summary['worst_abs_log2'], '.3f')} (at L1 "
-            f"{summary['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
-            f"{fmt(corridor['phi'])}, exact {fmt(corridor['exact'])} | far/near (L1 6-8 / L1 1): phi "
-            f"{fmt(summary['phi_far_near'])} (target <= 0.1), exact {fmt(summary['exact_far_near'])} | "
-            f"{record['seconds']} s"
-        )
-    return record
+def _print_yardstick(record: dict, summary: dict) -> None:
+    def fmt(v, spec=".3g"):
+        return "n/a" if v is None else format(v, spec)
+
+    corridor = record["corridor"]
+    print(
+        f"Yardstick of phi's fidelity: obstacle attention of phi and of the exact metric on psi (eq. 2, "
+        f"gamma={record['gamma']}, {record['action_reduction']}), each in units of its distance to the same state "
+        f"with the agent moved one cell; geometric means over {record['num_states']} states, up to "
+        f"{record['cells_per_distance']} cells per distance (excluded: exact attention ~0):"
+    )
+    print(record["table"])
+    print(
+        f"worst |log2(phi/exact)| over L1 1-6: {fmt(summary['worst_abs_log2'], '.3f')} (at L1 "
+        f"{summary['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
+        f"{fmt(corridor['phi'])}, exact {fmt(corridor['exact'])} | far/near (L1 6-8 / L1 1): phi "
+        f"{fmt(summary['phi_far_near'])} (target <= 0.1), exact {fmt(summary['exact_far_near'])} | "
+        f"{record['seconds']} s"
+    )
 
 
 def _run_metric(run_dir: Path) -> tuple[float, str]:
     """``multi_step.gamma`` and ``action_reduction`` of a run (its ``config.yaml``), else the paper's."""
     path = run_dir / "config.yaml"
-    ms = OmegaConf.load(path).get("multi_step", {}) if path.exists() else {}
+    ms = (yaml.safe_load(path.read_text()) or {}).get("multi_step", {}) if path.exists() else {}
     return float(ms.get("gamma", 0.75)), str(ms.get("action_reduction", "mean"))
 
 
-def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", progress: bool = True) -> dict:
+def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
     ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
     ``progress``, print the attention table and the corridor ratios as they are computed.
     ``exact_states > 0`` (Nav2D; ignored for the point mass) adds, under ``"yardstick"``,
     :func:`yardstick_report` over that many states with ``exact_cells_per_distance`` cells per
-    distance, with the run's ``multi_step.gamma`` and ``action_reduction`` (``config.yaml``)."""
+    distance, with the run's ``multi_step.gamma`` and ``action_reduction`` (``config.yaml``).
+    ``options``: any of :data:`DEFAULTS`' keys (other keys are ignored)."""
 
     run_dir = Path(run_dir)
     opts = dict(DEFAULTS)
-    if cfg is not None:
-        opts.update(
-            {
-                k: v
-                for k, v in (OmegaConf.to_container(cfg) if isinstance(cfg, DictConfig) else cfg).items()
-                if k in DEFAULTS
-            }
-        )
+    opts.update({k: v for k, v in (options or {}).items() if k in DEFAULTS})
     encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
     exact_states = int(opts["exact_states"])
     if encoders["multi_step"].env["name"] == "point_mass":  # the yardstick needs a tabular MDP: none here
@@ -299,31 +304,7 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
 
     # Fig. 4: the corridor layout, for grids large enough to hold it.
     if size >= 8:
-        from sklearn.manifold import TSNE  # slow to import: only when needed
-
-        obstacles_c, agent_c, block = corridor_states(
-            int(opts["tsne_states"]),
-            grid_size=size,
-            num_obstacles=int(env_kwargs["num_obstacles"]),
-            seed=int(opts["seed"]),
-        )
-        embeddings, distances = {}, {}
-        for kind, enc in encoders.items():
-            z = encode(enc, render_observation(obstacles_c, agent_c, None), autocast=False).cpu().numpy()
-            perplexity = max(5.0, min(30.0, (len(z) - 1) / 3))
-            embeddings[kind] = TSNE(2, perplexity=perplexity, init="pca", random_state=int(opts["seed"])).fit_transform(
-                z
-            )
-            distances[kind] = corridor_distances(enc, obstacles_c, agent_c, block, autocast=False)
-        _plot_tsne(embeddings, block, run_dir / "corridor_tsne.png")
-        result["corridor"] = distances
-        if progress:
-            for kind, dist in distances.items():
-                print(
-                    f"{NAMES[kind]}: latent change from one unreachable obstacle outside the "
-                    f"corridor / from one obstacle blocking it = {dist['outside']:.4g} / "
-                    f"{dist['blocking']:.4g} = {dist['ratio']:.3f}"
-                )
+        result["corridor"] = _figure4(encoders, env_kwargs, opts, run_dir, progress)
 
     # The yardstick: phi against the exact fixed point of eq. 2 it is trained towards.
     if exact_states > 0:
@@ -342,6 +323,35 @@ def analyse_run(run_dir, cfg: DictConfig | dict | None = None, *, device="cpu", 
         )
     atomic_write_json(run_dir / "analysis.json", result)
     return result
+
+
+def _figure4(encoders: dict, env_kwargs: dict, opts: dict, run_dir: Path, progress: bool) -> dict:
+    """Fig. 4: ``corridor_tsne.png`` (the t-SNE of each encoder's latents of corridor states)
+    and each encoder's outside / blocking latent change (:func:`corridor_distances`)."""
+    from sklearn.manifold import TSNE  # slow to import: only when needed
+
+    obstacles_c, agent_c, block = corridor_states(
+        int(opts["tsne_states"]),
+        grid_size=int(env_kwargs["grid_size"]),
+        num_obstacles=int(env_kwargs["num_obstacles"]),
+        seed=int(opts["seed"]),
+    )
+    embeddings, distances = {}, {}
+    for kind, enc in encoders.items():
+        z = encode(enc, render_observation(obstacles_c, agent_c, None), autocast=False).cpu().numpy()
+        perplexity = max(5.0, min(30.0, (len(z) - 1) / 3))
+        tsne = TSNE(2, perplexity=perplexity, init="pca", random_state=int(opts["seed"]))
+        embeddings[kind] = tsne.fit_transform(z)
+        distances[kind] = corridor_distances(enc, obstacles_c, agent_c, block, autocast=False)
+    _plot_tsne(embeddings, block, run_dir / "corridor_tsne.png")
+    if progress:
+        for kind, dist in distances.items():
+            print(
+                f"{NAMES[kind]}: latent change from one unreachable obstacle outside the "
+                f"corridor / from one obstacle blocking it = {dist['outside']:.4g} / "
+                f"{dist['blocking']:.4g} = {dist['ratio']:.3f}"
+            )
+    return distances
 
 
 def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progress: bool = True) -> dict:
