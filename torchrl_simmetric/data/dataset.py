@@ -172,9 +172,6 @@ def collect_dataset(
             storage=LazyMemmapStorage(num_transitions, scratch_dir=tmp_dir / "transitions"),
             batch_size=1,
         )
-        episode_of_traj = torch.full((num_envs * 4,), -1, dtype=torch.int64)
-        episode_parts = []
-        num_episodes = 0
         collector = Collector(
             env,
             policy,
@@ -185,28 +182,13 @@ def collect_dataset(
             auto_register_policy_transforms=False,
             return_same_td=True,  # each batch is encoded before the next one is collected
         )
+        episodes = _EpisodeIndex(codec, num_envs)
         bar = tqdm(total=num_transitions, unit="tr", desc="collecting", disable=not progress, smoothing=0.1)
         written = 0
         try:
             for batch in collector:
                 frames = batch.reshape(-1)[: num_transitions - written]
-                traj = frames.get(("collector", "traj_ids"))
-                # Map the collector's trajectory ids to episode indices in order of appearance,
-                # storing each new episode's record from its first frame.
-                if int(traj.max()) >= len(episode_of_traj):
-                    grown = torch.full((2 * int(traj.max()) + 1,), -1, dtype=torch.int64)
-                    grown[: len(episode_of_traj)] = episode_of_traj
-                    episode_of_traj = grown
-                ids, first = _first_occurrences(traj)
-                new = episode_of_traj[ids] < 0
-                if bool(new.any()):
-                    new_ids, new_first = ids[new], first[new]
-                    episode_of_traj[new_ids] = torch.arange(
-                        num_episodes, num_episodes + len(new_ids), dtype=torch.int64
-                    )
-                    num_episodes += len(new_ids)
-                    episode_parts.append(codec.episode_record(frames[new_first]))
-                transitions.extend(codec.transition_record(frames, episode_of_traj[traj]))
+                transitions.extend(codec.transition_record(frames, episodes.add(frames)))
                 written += len(frames)
                 bar.update(len(frames))
                 if written >= num_transitions:
@@ -214,29 +196,25 @@ def collect_dataset(
         finally:
             bar.close()
             collector.shutdown()
-        episodes = torch.cat(episode_parts)
-        episodes.memmap_(tmp_dir / "episodes")
+        torch.cat(episodes.records).memmap_(tmp_dir / "episodes")
         # The memmap files already hold every record (written through the page cache); only
         # their key list is read here, and the storage is released before the rename.
-        transitions_td = transitions.storage._storage
+        keys = transitions.storage._storage.keys(include_nested=True, leaves_only=True)
         meta = {
             "format": FORMAT,
             "version": VERSION,
             "env": {"name": env_name, "kwargs": {**env.constructor_kwargs}},
             "collection": config,
             "num_transitions": num_transitions,
-            "num_episodes": num_episodes,
+            "num_episodes": episodes.count,
             "bytes_on_disk": _folder_bytes(tmp_dir),
             "collection_seconds": round(time.perf_counter() - started, 3),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            "transition_keys": sorted(
-                "/".join(k) if isinstance(k, tuple) else k
-                for k in transitions_td.keys(include_nested=True, leaves_only=True)
-            ),
+            "transition_keys": sorted("/".join(k) if isinstance(k, tuple) else k for k in keys),
         }
         for name, text in (extra_files or {}).items():
             (tmp_dir / name).write_text(text)
-        del transitions, transitions_td
+        del transitions, keys
         atomic_write_json(tmp_dir / META_FILE, meta)
         if out_dir.exists():
             shutil.rmtree(out_dir)
@@ -245,6 +223,33 @@ def collect_dataset(
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
     return out_dir
+
+
+class _EpisodeIndex:
+    """Maps the collector's trajectory ids to episode indices in order of appearance, keeping
+    each new episode's record (``codec.episode_record``) from its first frame."""
+
+    def __init__(self, codec, num_envs: int):
+        self.codec = codec
+        self.of_traj = torch.full((num_envs * 4,), -1, dtype=torch.int64)
+        self.records: list = []
+        self.count = 0
+
+    def add(self, frames) -> torch.Tensor:
+        """The episode index of each of ``frames`` (registering the episodes seen first here)."""
+        traj = frames.get(("collector", "traj_ids"))
+        if int(traj.max()) >= len(self.of_traj):
+            grown = torch.full((2 * int(traj.max()) + 1,), -1, dtype=torch.int64)
+            grown[: len(self.of_traj)] = self.of_traj
+            self.of_traj = grown
+        ids, first = _first_occurrences(traj)
+        new = self.of_traj[ids] < 0
+        if bool(new.any()):
+            new_ids = ids[new]
+            self.of_traj[new_ids] = torch.arange(self.count, self.count + len(new_ids), dtype=torch.int64)
+            self.count += len(new_ids)
+            self.records.append(self.codec.episode_record(frames[first[new]]))
+        return self.of_traj[traj]
 
 
 def _first_occurrences(ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
