@@ -1,7 +1,9 @@
 """How alive a FRESH CoordConvEncoder's latent is, for its two fresh-weight schemes.
 
-For ``init="kaiming"`` (He-normal, zero biases: the default) and ``init="torch"`` (PyTorch's
-default layer init), over a few seeds of the weights, on one fixed batch of states of each
+For ``init="kaiming"`` (He-normal, zero biases: the default), ``init="torch"`` (PyTorch's
+default layer init) and ``kaiming + data`` (the Kaiming encoder after
+``CoordConvEncoder.init_from_data_`` on 256 OTHER states of the same env: the rows measure it on
+states it did not see), over a few seeds of the weights, on one fixed batch of states of each
 kind of observation:
 
 - ``nav2d``: ``Nav2DEnv(batch_size=[256], seed=0).reset()`` (configs/env/nav2d.yaml, whose
@@ -59,15 +61,16 @@ def load_example():
 
 
 def observation_sets(states: int):
-    """``[(observation kind, encoder name, observations, encoder config), ...]``."""
+    """``[(observation kind, encoder name, observations [2 * states, ...], encoder config), ...]``:
+    the first half is measured, the second feeds ``init_from_data_``."""
     sets = []
     nav_cfg = compose_cfg(["env=nav2d"])
-    nav = Nav2DEnv(**env_kwargs(nav_cfg.env), batch_size=[states], seed=0).reset()["observation"]
+    nav = Nav2DEnv(**env_kwargs(nav_cfg.env), batch_size=[2 * states], seed=0).reset()["observation"]
     sets.append(("nav2d", "encoder/nav2d.yaml", nav, OmegaConf.to_container(nav_cfg.encoder)))
 
     pm_cfg = compose_cfg(["env=point_mass", "preset=point_mass_cpu"])
     pm_encoder = OmegaConf.to_container(pm_cfg.encoder)
-    pm = EgocentricPointMassEnv(**env_kwargs(pm_cfg.env), batch_size=[states], seed=0).reset()["observation"]
+    pm = EgocentricPointMassEnv(**env_kwargs(pm_cfg.env), batch_size=[2 * states], seed=0).reset()["observation"]
     sets.append(("point_mass (point_mass_cpu)", "encoder/point_mass.yaml", pm, pm_encoder))
 
     try:
@@ -78,7 +81,8 @@ def observation_sets(states: int):
     args = example.parse_args([])
     env = example.make_env(args, seed=0)
     torch.manual_seed(0)  # the rollout's random actions
-    dmc = env.rollout(states, break_when_any_done=False)["pixels"]  # [states, 6, 64, 64] uint8
+    dmc = env.rollout(2 * states, break_when_any_done=False)["pixels"]  # [2 * states, 6, 64, 64] uint8
+    dmc = dmc[torch.randperm(len(dmc))]  # the init's half and the measured half from the whole rollout
     sets.append(("dmc point_mass (example)", "encoder/point_mass.yaml", dmc, pm_encoder))
     light = {**example.ENCODER, "latent_dim": args.latent_dim, "init": "kaiming"}
     sets.append(("dmc point_mass (example)", "example's ENCODER", dmc, light))
@@ -116,13 +120,17 @@ def main(argv=None) -> list[dict]:
     torch.set_num_threads(args.threads)
 
     rows = []
-    for kind, encoder_name, observations, cfg in observation_sets(args.states):
+    for kind, encoder_name, both, cfg in observation_sets(args.states):
+        observations, init_batch = both[: args.states], both[args.states :]
         shape = tuple(observations.shape[1:])
-        for init in INITS:
+        for init in (*INITS, "kaiming + data"):
             stats = []
             for seed in range(args.seeds):
                 torch.manual_seed(seed)
-                stats.append(health(build_encoder(shape, cfg, init=init), observations))
+                encoder = build_encoder(shape, cfg, init=init.split(" ")[0])
+                if init.endswith("data"):
+                    encoder.init_from_data_(init_batch)
+                stats.append(health(encoder, observations))
             const, median, minimum, live_min, scale = (list(v) for v in zip(*stats))
             rows.append(
                 dict(

@@ -7,7 +7,7 @@ this project's envs:
 1. the env: 64 x 64 RGB frames (``ToTensorImage``: channels first), the last 2 frames stacked
    (``CatFrames``: the paper's point mass stacks 2, so that velocity is visible), and the 2-D
    continuous force discretised by ``ActionDiscretizer`` (3 values per dim) into ONE joint
-   ``Categorical(9)`` action by ``JointAction`` below; random transitions from a TorchRL
+   ``Categorical(9)`` action by ``torchrl_simmetric.envs.JointAction``; random transitions from a TorchRL
    ``Collector`` into a ``ReplayBuffer`` (``LazyTensorStorage``);
 2. the single-step encoder psi: a ``CoordConvEncoder`` trained by inverse dynamics (paper
    eq. 5), its held-out accuracy against chance (1/9);
@@ -38,19 +38,19 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from dm_control import suite  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
-from torchrl.data import Categorical, LazyTensorStorage, MultiCategorical, ReplayBuffer  # noqa: E402
+from torchrl.data import LazyTensorStorage, ReplayBuffer  # noqa: E402
 from torchrl.envs import (  # noqa: E402
     ActionDiscretizer,
     CatFrames,
     Compose,
     DMControlWrapper,
     ToTensorImage,
-    Transform,
     TransformedEnv,
 )
 from torchrl.envs.utils import RandomPolicy  # noqa: E402
 from torchrl.objectives import SoftUpdate  # noqa: E402
 
+from torchrl_simmetric.envs import JointAction  # noqa: E402
 from torchrl_simmetric.modules import CoordConvEncoder, ForwardModel, InverseDynamicsHead  # noqa: E402
 from torchrl_simmetric.objectives import InverseDynamicsLoss, RecursiveMetricLoss  # noqa: E402
 
@@ -94,38 +94,6 @@ def parse_args(argv=None) -> argparse.Namespace:
         for key, value in QUICK.items():
             setattr(args, key, value)
     return args
-
-
-class JointAction(Transform):
-    """One ``Categorical`` action for several discrete sub-actions.
-
-    ``ActionDiscretizer`` maps a ``[D]`` continuous action to ``MultiCategorical(nvec)``, one
-    index per dim (its ``categorical=True`` means an index per dim rather than one-hot, not one
-    joint index). The losses take one action per transition, so this transform, appended after
-    it, exposes ``Categorical(prod(nvec))`` and writes the per-dim indices back on the way to
-    the env: joint index ``a = a_0 * n_1 + a_1`` (mixed radix, last dim fastest).
-    """
-
-    def __init__(self, action_key="action"):
-        super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
-
-    def transform_input_spec(self, input_spec):
-        key = self.in_keys_inv[0]
-        spec = input_spec["full_action_spec", key]
-        if not isinstance(spec, MultiCategorical):
-            raise TypeError(
-                f"JointAction needs a MultiCategorical action (ActionDiscretizer's), got {type(spec).__name__}."
-            )
-        nvec = torch.as_tensor(spec.nvec).reshape(-1, spec.shape[-1])[0]  # same values in every batch entry
-        # radix[i] = n_{i+1} * ... * n_{D-1}: a_i = (a // radix[i]) % n_i
-        radix = torch.cat((nvec.flip(0).cumprod(0).flip(0)[1:], nvec.new_ones(1)))
-        self.register_buffer("nvec", nvec)
-        self.register_buffer("radix", radix)
-        input_spec["full_action_spec", key] = Categorical(int(nvec.prod()), shape=spec.shape[:-1], device=spec.device)
-        return input_spec
-
-    def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
-        return (action.unsqueeze(-1) // self.radix) % self.nvec
 
 
 def make_env(args: argparse.Namespace, seed: int) -> TransformedEnv:

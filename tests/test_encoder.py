@@ -53,6 +53,31 @@ def test_scale_output_scales_the_latent_exactly():
         enc.scale_output_(0.0)
 
 
+@pytest.mark.parametrize("init", ["torch", "kaiming"])
+def test_init_from_data_revives_constant_dims_and_gives_every_dim_the_target_spread(init):
+    obs, held_out = nav2d_states(256, seed=0), nav2d_states(256, seed=1)
+    torch.manual_seed(0)
+    enc = CoordConvEncoder(tuple(obs.shape[1:]), init=init)
+    before = spread(enc, obs)
+    others = [p.clone() for p in list(enc.parameters())[:-2]]  # all but the last conv's weight and bias
+    dead_before = (before < 1e-6).nonzero().flatten().tolist()
+    info = enc.init_from_data_(obs, target_std=0.5)
+    after = spread(enc, obs)
+    # On the states it saw: no constant dim, every dim's std exactly the target.
+    assert info["constant"] == [] and info["dead"] == []
+    assert set(dead_before) <= set(info["redrawn"])
+    torch.testing.assert_close(after, torch.full_like(after, 0.5), rtol=1e-3, atol=1e-4)
+    # Only the last convolution changed.
+    for p, q in zip(list(enc.parameters())[:-2], others):
+        assert torch.equal(p, q)
+    # On other states of the same env the spread stays of that order and no dim is constant.
+    unseen = spread(enc, held_out)
+    assert 0.25 <= unseen.median() <= 1.0, unseen.median()
+    assert (unseen < 1e-6).sum() == 0
+    with pytest.raises(ValueError, match="at least 2 states"):
+        enc.init_from_data_(obs[:1])
+
+
 def test_phi_from_psi_has_psi_distances_over_their_mean():
     obs = nav2d_states(64)
     torch.manual_seed(0)

@@ -1,4 +1,5 @@
-"""Environments: the batched Nav2D grid world, its layouts, and the egocentric point mass."""
+"""Environments: the batched Nav2D grid world, its layouts, the egocentric point mass, and
+JointAction (one Categorical action over ActionDiscretizer's per-dim indices)."""
 
 from torchrl_simmetric.envs.grid import ACTION_DELTAS, MAX_GRID_SIZE, bfs_distance, is_reachable, render_observation
 from torchrl_simmetric.envs.layouts import (
@@ -13,11 +14,13 @@ from torchrl_simmetric.envs.layouts import (
 )
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
 from torchrl_simmetric.envs.point_mass import EgocentricPointMassEnv, render_egocentric
+from torchrl_simmetric.envs.transforms import JointAction
 
 __all__ = [
     "ACTION_DELTAS",
     "CorridorLayout",
     "EgocentricPointMassEnv",
+    "JointAction",
     "LayoutSample",
     "Nav2DEnv",
     "Nav2DLayout",

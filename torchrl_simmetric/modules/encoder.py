@@ -144,6 +144,82 @@ class CoordConvEncoder(nn.Module):
         last.weight.mul_(factor)
         last.bias.mul_(factor)
 
+    @torch.no_grad()
+    def init_from_data_(
+        self,
+        observation: torch.Tensor,
+        *,
+        target_std: float = 1.0,
+        max_redraws: int = 32,
+        min_active: float = 0.25,
+        chunk: int = 256,
+    ) -> dict:
+        """Make this encoder's latent healthy on ``observation`` (a batch of states of the env it
+        will see), in place: a data-dependent init in the spirit of LSUV (Mishkin & Matas, 2016),
+        applied to the last convolution only.
+
+        1. Every latent dim that is constant over the states, or moves on fewer than
+           ``min_active`` of them (off its median value by more than ``1e-6`` of the median
+           dim's std; such a dim is constant on most other states), gets fresh He-normal
+           weights for its output channel (the last convolution's row and a zero bias), up to
+           ``max_redraws`` times.
+        2. Each dim is then scaled so that its std over the states is ``target_std``: the last
+           convolution's row and bias are multiplied by ``target_std / std`` (ReLU and the
+           max-pools commute with a positive per-channel scale, so this is exact).
+
+        The other layers keep their weights. Returns ``{"redrawn": dims that needed fresh
+        weights, "constant": dims still constant after all redraws (left unscaled), "dead": dims
+        still moving on fewer than ``min_active`` of the states, "scale":
+        (min, max) factor applied}``.
+
+        Examples:
+            >>> enc = CoordConvEncoder((3, 10, 10), latent_dim=16, hidden_channels=(8, 8, 8, 8, 8))
+            >>> obs = torch.rand(64, 3, 10, 10)
+            >>> info = enc.init_from_data_(obs)
+            >>> torch.allclose(enc(obs).std(0), torch.ones(16), atol=1e-3)
+            True
+        """
+        if not target_std > 0:
+            raise ValueError(f"target_std must be > 0, got {target_std}.")
+        if observation.shape[0] < 2:
+            raise ValueError("init_from_data_ needs a batch of at least 2 states to measure the spread over states.")
+        last = [m for m in self.net if isinstance(m, nn.Conv2d)][-1]
+
+        def measure() -> tuple[torch.Tensor, torch.Tensor]:
+            z = torch.cat([self(observation[i : i + chunk]).float() for i in range(0, len(observation), chunk)])
+            z = z.double()
+            std = z.std(0)
+            # A dim that moves on only a few states is as good as constant on other states: it
+            # counts as dead while fewer than min_active of the states leave its median value.
+            moved = (z - z.median(0).values).abs() > 1e-6 * float(std.median().clamp_min(1e-30))
+            dead = (moved.double().mean(0) < min_active) | (std == 0)
+            return std, dead
+
+        std, dead = measure()
+        redrawn: set[int] = set()
+        for _ in range(max_redraws):
+            if not bool(dead.any()):
+                break
+            rows = dead.nonzero().flatten()
+            redrawn.update(rows.tolist())
+            fresh = torch.empty_like(last.weight[rows])
+            nn.init.kaiming_normal_(fresh, mode="fan_in", nonlinearity="relu")
+            last.weight[rows] = fresh
+            last.bias[rows] = 0.0
+            std, dead = measure()
+        constant = std == 0
+        factor = torch.where(constant, torch.ones_like(std), target_std / std.clamp_min(1e-30))
+        last.weight.mul_(factor.to(last.weight.dtype).view(-1, 1, 1, 1))
+        last.bias.mul_(factor.to(last.bias.dtype))
+        live = factor[~constant]
+        scale = (float(live.min()), float(live.max())) if live.numel() else (1.0, 1.0)
+        return {
+            "redrawn": sorted(redrawn),
+            "constant": constant.nonzero().flatten().tolist(),
+            "dead": dead.nonzero().flatten().tolist(),
+            "scale": scale,
+        }
+
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         if tuple(observation.shape[-3:]) != self.observation_shape:
             raise ValueError(
