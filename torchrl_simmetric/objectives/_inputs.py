@@ -33,8 +33,9 @@ _EXPECTED = (
 )
 _MULTI_FIX = (
     "these losses need one discrete action per transition: combine the sub-actions into one joint action "
-    "(index a_0 * n_1 + a_1 for two sub-actions of n_0 and n_1 values, n_0 * n_1 actions), or, for a "
-    "continuous action space, discretise a one-dimensional action with torchrl.envs.transforms.ActionDiscretizer"
+    "(index a_0 * n_1 + a_1 for two sub-actions of n_0 and n_1 values, n_0 * n_1 actions): append "
+    "torchrl_simmetric.envs.JointAction() to the env, after torchrl.envs.ActionDiscretizer for a continuous "
+    "action space (ActionDiscretizer alone gives one index per action dim, a MultiCategorical)"
 )
 
 
