@@ -23,7 +23,7 @@ import torch
 from omegaconf import OmegaConf
 
 from torchrl_simmetric.config import env_kwargs
-from torchrl_simmetric.dqn import train_dqn_her
+from torchrl_simmetric.dqn import DQNSettings, Stopwatch, train_dqn_her
 from torchrl_simmetric.modules import CoordConvEncoder
 from torchrl_simmetric.training import resolve_autocast
 
@@ -42,10 +42,9 @@ def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None, device=
     torch.manual_seed(0)
     g = env_kwargs["grid_size"]
     encoder = CoordConvEncoder((3, g, g))
-    timings: dict = {}
+    clock = Stopwatch()
     warmup = 256
-    out = train_dqn_her(
-        encoder,
+    settings = DQNSettings(
         env_kwargs=env_kwargs,
         total_steps=args.steps + warmup,
         num_envs=num_envs,
@@ -54,9 +53,10 @@ def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None, device=
         eval_every=10**9,
         eval_episodes=1,
         autocast=autocast,
-        timings=timings,
         device=device,
     )
+    out = train_dqn_her(encoder, settings, clock=clock)
+    timings = clock.timings
     # Only the steps with updates count: the warm-up steps before them only collect.
     warm = timings.pop("warmup")
     steady = {key: value - warm.get(key, 0.0) for key, value in timings.items()}

@@ -11,15 +11,16 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from torchrl_simmetric.dqn import run_dqn_her
+from torchrl_simmetric.config import run_dqn_her_from_config
 
 
 @hydra.main(config_path="../configs", config_name="dqn_her", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    # Steps, in torchrl_simmetric.dqn.run_dqn_her: 1. check inputs and build the encoder,
-    # 2. collector + epsilon-greedy QValueActor + HER buffer + DQNLoss + SoftUpdate loop,
+    # The config becomes DQNSettings + DQNRun in torchrl_simmetric.config; then, in
+    # torchrl_simmetric.dqn.run_dqn_her: 1. build the encoder and the parts (each checks its
+    # inputs), 2. collector + epsilon-greedy QValueActor + HER buffer + DQNLoss + SoftUpdate loop,
     # 3. summary.json.
-    summary = run_dqn_her(cfg)
+    summary = run_dqn_her_from_config(cfg)
     print(
         f"{summary['env_steps']:,} env steps: success over the last 100 episodes "
         f"{summary['final_success_rate']:.3f}, greedy evaluation {summary['eval_success_rate']:.3f}, "

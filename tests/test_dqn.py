@@ -1,12 +1,13 @@
-"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4."""
+"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4 (on 6 x 6)."""
 
 import torch
 
-from torchrl_simmetric.dqn import greedy_success_rate, rescale_latent, train_dqn_her
+from torchrl_simmetric.dqn import DQNSettings, Stopwatch, greedy_success_rate, rescale_latent, train_dqn_her
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.modules import CoordConvEncoder
 
 EMPTY_8x8 = dict(grid_size=8, num_obstacles=0, min_goal_dist=4, max_steps=30)
+EMPTY_6x6 = dict(grid_size=6, num_obstacles=0, min_goal_dist=3, max_steps=20)
 
 
 def test_rescale_latent_scales_the_output_exactly_and_to_unit_spread():
@@ -39,24 +40,28 @@ def test_greedy_success_rate_against_hand_computed_outcomes():
     assert down == expected
 
 
-def test_dqn_her_from_scratch_solves_an_empty_8x8_grid():
+def test_dqn_her_from_scratch_solves_an_empty_6x6_grid():
+    # 6 x 6 and 2,000 steps (was 8 x 8 and 4,000: ~110 s of the suite): seeds 0-2 reached a greedy
+    # success rate of 1.00 / 0.96 / 1.00 (0.9-0.98 at 1,500 steps), AMD EPYC, 1 thread.
     torch.manual_seed(0)
-    encoder = CoordConvEncoder((3, 8, 8), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
+    encoder = CoordConvEncoder((3, 6, 6), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
     out = train_dqn_her(
         encoder,
-        env_kwargs=EMPTY_8x8,
-        total_steps=4000,
-        num_envs=4,
-        steps_per_batch=4,
-        lr=1e-3,
-        eps_steps=1000,
-        eval_every=500,
-        warmup_steps=200,
-        strategy="future",
-        seed=0,
-        autocast="auto",  # the recipe's default
+        DQNSettings(
+            env_kwargs=EMPTY_6x6,
+            total_steps=2000,
+            num_envs=4,
+            steps_per_batch=4,
+            lr=1e-3,
+            eps_steps=500,
+            eval_every=500,
+            warmup_steps=200,
+            strategy="future",
+            seed=0,
+            autocast="auto",  # the recipe's default
+        ),
     )
-    assert out["env_steps"] >= 4000
+    assert out["env_steps"] >= 2000
     assert out["best_eval_success_rate"] >= 0.9, out["history"]
     assert out["eval_success_rate"] >= 0.9, out["history"]
 
@@ -69,16 +74,13 @@ def test_timings_split_the_network_passes_by_the_part_they_run_in():
     encoder = CoordConvEncoder(
         (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1)
     )
-    timings: dict = {}
+    clock = Stopwatch()
     out = train_dqn_her(
         encoder,
-        env_kwargs=EMPTY_8x8,
-        total_steps=200,
-        warmup_steps=100,
-        eval_every=100,
-        eval_episodes=4,
-        timings=timings,
+        DQNSettings(env_kwargs=EMPTY_8x8, total_steps=200, warmup_steps=100, eval_every=100, eval_episodes=4),
+        clock=clock,
     )
+    timings = clock.timings
     parts = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "evaluation")
     assert all(timings[p] > 0 for p in parts)
     shares = {p: timings.get(f"{p}/network_forward", 0.0) for p in ("collect", "loss", "evaluation")}

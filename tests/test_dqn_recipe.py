@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from torchrl_simmetric.dqn import run_dqn_her
+from torchrl_simmetric.config import run_dqn_her_from_config
 from torchrl_simmetric.modules import CoordConvEncoder
 from torchrl_simmetric.pretrain import save_encoder
 
@@ -64,18 +64,18 @@ def test_recipe_writes_the_contract_summary(tmp_path):
 
 def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     run = fake_pretrain_run(tmp_path / "pre", 8)
-    summary = run_dqn_her(
+    summary = run_dqn_her_from_config(
         config("init=multi_step", f"encoder_path={run}", "finetune=false", f"out_dir={tmp_path / 'a'}")
     )
     assert summary["init"] == "multi_step" and summary["finetune"] is False
     assert summary["env_steps"] >= 120
     assert summary["latent_factor"] is None  # latent_scale=none: the encoder as trained
-    scaled = run_dqn_her(
+    scaled = run_dqn_her_from_config(
         config("init=multi_step", f"encoder_path={run}", "latent_scale=unit", f"out_dir={tmp_path / 'b'}")
     )
     assert scaled["latent_factor"] > 0 and scaled["env_steps"] >= 120
     # A fresh encoder (init=none) is scaled the same way: its latents barely vary either.
-    fresh = run_dqn_her(config("init=none", "latent_scale=unit", f"out_dir={tmp_path / 'c'}"))
+    fresh = run_dqn_her_from_config(config("init=none", "latent_scale=unit", f"out_dir={tmp_path / 'c'}"))
     assert fresh["latent_factor"] > 1
 
 
@@ -91,14 +91,14 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
 )
 def test_bad_input_fails_before_training(tmp_path, overrides, error, match):
     with pytest.raises(error, match=match):
-        run_dqn_her(config(*overrides, f"out_dir={tmp_path / 'x'}"))
+        run_dqn_her_from_config(config(*overrides, f"out_dir={tmp_path / 'x'}"))
     assert not (tmp_path / "x").exists()
 
 
 def test_encoder_for_another_grid_is_refused(tmp_path):
     run = fake_pretrain_run(tmp_path / "pre20", 20)
     with pytest.raises(ValueError, match=r"trained on observations of shape \(3, 20, 20\).*gives \(3, 8, 8\)"):
-        run_dqn_her(config("init=single_step", f"encoder_path={run}", f"out_dir={tmp_path / 'y'}"))
+        run_dqn_her_from_config(config("init=single_step", f"encoder_path={run}", f"out_dir={tmp_path / 'y'}"))
     assert not (tmp_path / "y").exists()
 
 
@@ -106,13 +106,13 @@ def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
     import torch
 
     out = tmp_path / "run"
-    first = run_dqn_her(config("total_steps=60", f"out_dir={out}"))
+    first = run_dqn_her_from_config(config("total_steps=60", f"out_dir={out}"))
     saved = torch.load(out / "checkpoint.pt", weights_only=False)
     assert saved["steps"] == first["env_steps"] >= 60
     with pytest.raises(FileExistsError, match="pass resume=true"):
-        run_dqn_her(config("total_steps=120", f"out_dir={out}"))
+        run_dqn_her_from_config(config("total_steps=120", f"out_dir={out}"))
 
-    second = run_dqn_her(config("total_steps=120", "resume=true", f"out_dir={out}"))
+    second = run_dqn_her_from_config(config("total_steps=120", "resume=true", f"out_dir={out}"))
     history = json.loads((out / "history.json").read_text())
     # The first run's evaluations are kept and the run goes on from the checkpointed step.
     assert history[: len(saved["history"])] == saved["history"]

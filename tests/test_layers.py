@@ -9,6 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_simmetric"
 # Lower layers first; a module may import its own layer and the ones below.
 LAYERS = {
     "utils": 0,
+    "checkpoint": 0,
     "envs": 1,
     "gym": 2,
     "data": 2,

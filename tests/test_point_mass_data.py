@@ -167,7 +167,7 @@ def test_hindsight_replay_on_the_point_mass_relabels_goal_reward_termination_and
 def test_dqn_recipe_runs_on_the_point_mass(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from torchrl_simmetric.dqn import run_dqn_her
+    from torchrl_simmetric.config import run_dqn_her_from_config
 
     overrides = [
         "env=point_mass",
@@ -185,7 +185,7 @@ def test_dqn_recipe_runs_on_the_point_mass(tmp_path):
     ]
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("dqn_her", overrides=overrides)
-    summary = run_dqn_her(cfg)
+    summary = run_dqn_her_from_config(cfg)
     assert summary["env_steps"] >= 80 and 0.0 <= summary["eval_success_rate"] <= 1.0
 
 

@@ -8,9 +8,19 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_simmetric.data import collect_dataset
+from torchrl_simmetric.dqn import DQNRun, DQNSettings, run_dqn_her
 from torchrl_simmetric.utils import atomic_write_text
 
-__all__ = ["collect_from_config", "env_kwargs", "list_override", "open_run_dir", "resolve_device", "to_yaml"]
+__all__ = [
+    "collect_from_config",
+    "dqn_settings_from_config",
+    "env_kwargs",
+    "list_override",
+    "open_run_dir",
+    "resolve_device",
+    "run_dqn_her_from_config",
+    "to_yaml",
+]
 
 #: Keys of an ``env`` config group that are not constructor arguments.
 _ENV_META_KEYS = ("name", "dataset_epsilon")
@@ -83,3 +93,53 @@ def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: to
         extra_files={"config.yaml": to_yaml(cfg)},
         config=OmegaConf.to_container(cfg, resolve=True),
     )
+
+
+def dqn_settings_from_config(cfg: DictConfig) -> tuple[DQNSettings, DQNRun]:
+    """The loop's settings and the run's, from a ``configs/dqn_her.yaml`` config: the one place
+    where the DQN recipe's config is read. Nothing is checked here but the device: each setting
+    is checked by the part that uses it."""
+    settings = DQNSettings(
+        env_name=cfg.env.name,
+        env_kwargs=env_kwargs(cfg.env),
+        total_steps=int(cfg.total_steps),
+        num_envs=int(cfg.collector.num_envs),
+        steps_per_batch=int(cfg.collector.steps_per_batch),
+        updates_per_step=float(cfg.updates_per_step),
+        batch_size=int(cfg.batch_size),
+        lr=float(cfg.lr),
+        gamma=float(cfg.gamma),
+        tau=float(cfg.tau),
+        eps_init=float(cfg.exploration.eps_init),
+        eps_end=float(cfg.exploration.eps_end),
+        eps_steps=int(cfg.exploration.eps_steps),
+        capacity=int(cfg.buffer.capacity),
+        strategy=cfg.buffer.strategy,
+        her_ratio=float(cfg.buffer.her_ratio),
+        warmup_steps=int(cfg.warmup_steps),
+        eval_every=int(cfg.eval.every),
+        eval_episodes=int(cfg.eval.episodes),
+        seed=int(cfg.seed),
+        device=resolve_device(cfg.device),
+        autocast=cfg.autocast,
+    )
+    run = DQNRun(
+        init=cfg.init,
+        encoder_path=cfg.encoder_path,
+        encoder=OmegaConf.to_container(cfg.encoder, resolve=True),
+        finetune=bool(cfg.finetune),
+        latent_scale=cfg.latent_scale,
+        logger=cfg.logger,
+        progress=bool(cfg.progress),
+        resume=bool(cfg.resume),
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )
+    return settings, run
+
+
+def run_dqn_her_from_config(cfg: DictConfig) -> dict:
+    """``recipes/dqn_her.py``: :func:`~torchrl_simmetric.dqn.run_dqn_her` on a
+    ``configs/dqn_her.yaml`` config, in the run folder ``cfg.out_dir``
+    (:func:`open_run_dir`); returns the summary."""
+    settings, run = dqn_settings_from_config(cfg)
+    return run_dqn_her(settings, run, open_run_dir=lambda: open_run_dir(cfg))

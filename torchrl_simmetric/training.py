@@ -20,7 +20,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
-from torchrl_simmetric.utils import atomic_save
+from torchrl_simmetric.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["Stage", "autocast_context", "resolve_autocast", "train_stage"]
 
@@ -153,8 +153,6 @@ def _checkpoint(stage: Stage, step: int, metrics: dict) -> dict:
         "step": step,
         "loss_module": stage.loss_module.state_dict(),
         "optimizers": {k: opt.state_dict() for k, opt in stage.optimizers.items()},
-        "torch_rng": torch.get_rng_state(),
-        "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
         "metrics": metrics,
     }
 
@@ -201,8 +199,7 @@ def train_stage(
     start_step = 0
     metrics: dict[str, float] = {}
     if resume and checkpoint_path.exists():
-        # On the CPU: the RNG states must stay CPU tensors; load_state_dict moves the rest.
-        state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
+        state = load_checkpoint(checkpoint_path)  # the RNG states are restored with it
         if state.get("stage") != stage.name:
             raise RuntimeError(
                 f"{checkpoint_path} is a checkpoint of stage {state.get('stage')!r}, not "
@@ -211,9 +208,6 @@ def train_stage(
         stage.loss_module.load_state_dict(state["loss_module"])
         for key, opt in stage.optimizers.items():
             opt.load_state_dict(state["optimizers"][key])
-        torch.set_rng_state(state["torch_rng"])
-        if state.get("cuda_rng") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(state["cuda_rng"])
         start_step, metrics = int(state["step"]), dict(state["metrics"])
 
     bar = tqdm(
@@ -290,7 +284,7 @@ def train_stage(
                 sums, count, started = {}, 0, time.perf_counter()
             if step % checkpoint_every == 0 or step == stage.total_steps:
                 check_finite()  # a checkpoint is only ever written from finite losses
-                atomic_save(_checkpoint(stage, step, metrics), checkpoint_path)
+                save_checkpoint(checkpoint_path, _checkpoint(stage, step, metrics))
                 last_saved = step
             bar.update(1)
     finally:

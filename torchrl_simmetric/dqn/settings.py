@@ -1,0 +1,51 @@
+"""The settings of the DQN + HER loop, as one typed value (``configs/dqn_her.yaml`` reaches it
+through :func:`torchrl_simmetric.config.dqn_settings_from_config`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["DQNSettings"]
+
+
+@dataclass(kw_only=True)
+class DQNSettings:
+    """What :func:`~torchrl_simmetric.dqn.train_dqn_her` trains with (paper Sec. 5.3, appendix A.3).
+
+    Nothing is checked here: each setting is checked once, by the part that uses it (the env's
+    name by :func:`~torchrl_simmetric.dqn.loop.make_env`, the HER strategy by
+    :class:`~torchrl_simmetric.data.her.GoalReplayBuffer`, ``autocast`` by
+    :class:`~torchrl_simmetric.dqn.QNetwork`).
+
+    Examples:
+        >>> settings = DQNSettings(env_kwargs={"grid_size": 8, "num_obstacles": 0}, total_steps=2_000)
+        >>> settings.batch_size, settings.strategy
+        (32, 'final')
+    """
+
+    env_kwargs: dict  # the env's constructor arguments (configs/env/<env>.yaml, less name)
+    total_steps: int  # env steps
+    env_name: str = "nav2d"  # a key of data.dataset.CODECS: nav2d | point_mass
+    num_envs: int = 1  # worlds stepped at once (1 reproduces the paper)
+    steps_per_batch: int = 1  # collector steps per batch (frames per batch = num_envs x this)
+    updates_per_step: float = 1.0  # gradient updates per env step
+    batch_size: int = 32  # paper: 32
+    lr: float = 1e-4  # paper: 1e-4 (Adam)
+    gamma: float = 0.99  # paper: 0.99
+    tau: float = 0.005  # paper: 0.005 (SoftUpdate)
+    eps_init: float = 0.9  # paper: epsilon 0.9 -> 0.2 linearly over the first 10,000 steps
+    eps_end: float = 0.2
+    eps_steps: int = 10_000
+    capacity: int = 1_000_000  # replay buffer transitions
+    strategy: str = "final"  # HER goal: final (the paper's code) | future | episode | random
+    her_ratio: float = 0.8  # share of each minibatch relabelled
+    warmup_steps: int = 256  # transitions stored before the first update
+    eval_every: int = 1000  # env steps between greedy evaluations (the recipe's default: 5_000)
+    eval_episodes: int = 50  # fixed, seeded evaluation episodes
+    seed: int = 0
+    device: str | torch.device = "cpu"
+    # The encoder's precision (the Q head stays fp32): "auto" (bf16 where the device runs it
+    # natively, fp32 elsewhere: training.resolve_autocast), "bf16", "fp16", or "none" / None.
+    autocast: str | None = None
