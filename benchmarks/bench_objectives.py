@@ -19,7 +19,7 @@ import torch
 from bench_pretrain import CONFIGS, library_round
 from hydra import compose, initialize_config_dir
 
-from torchrl_simmetric.config import collect_from_config
+from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
 from torchrl_simmetric.pretrain import build_encoder, multi_step_data, multi_step_stage, single_step_stage
 
@@ -49,21 +49,25 @@ def main() -> None:
         with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
             base = compose("pretrain", overrides=[f"env.grid_size={args.grid}", "num_transitions=20000"])
         collect_from_config(base, tmp / "data", overwrite=True, device=torch.device("cpu"))
+        base_settings = pretrain_settings_from_config(base)
         env = make_dataset_env(tmp / "data")
         shape = tuple(env.observation_spec["observation"].shape[-3:])
         num_actions = int(env.action_spec.space.n)
-        psi = build_encoder(shape, base.encoder)
+        psi = build_encoder(shape, base_settings.encoder)
         for name in args.variants:
             overrides = VARIANTS[name]
             if overrides is None:
                 rb = load_dataset(tmp / "data", batch_size=128)
-                stage = single_step_stage(base, psi, num_actions, rb.sample)
+                stage = single_step_stage(base_settings.single_step, psi, num_actions, rb.sample)
             else:
                 with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
                     cfg = compose("pretrain", overrides=[f"env.grid_size={args.grid}", *overrides])
-                rb = load_dataset(tmp / "data", batch_size=128, **multi_step_data(cfg))
-                phi = build_encoder(shape, cfg.encoder)
-                stage = multi_step_stage(cfg, phi, psi.eval().requires_grad_(False), num_actions, rb.sample)
+                settings = pretrain_settings_from_config(cfg)
+                rb = load_dataset(tmp / "data", batch_size=128, **multi_step_data(settings.multi_step))
+                phi = build_encoder(shape, settings.encoder)
+                stage = multi_step_stage(
+                    settings.multi_step, phi, psi.eval().requires_grad_(False), num_actions, rb.sample
+                )
             stage.total_steps = 0
             library_round(stage, 3, None, tmp / f"{name}.pt")
             started = time.perf_counter()

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 
-from torchrl_simmetric.config import collect_from_config
+from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
 from torchrl_simmetric.pretrain import build_encoder, multi_step_stage, single_step_stage
 from torchrl_simmetric.training import autocast_context, resolve_autocast, train_stage
@@ -123,16 +123,17 @@ def main() -> None:
         cfg = compose(
             "pretrain", overrides=[f"env={args.env}", f"num_transitions={args.transitions}", "progress=false"]
         )
+    settings = pretrain_settings_from_config(cfg)
     used, reason = resolve_autocast("auto", torch.device("cpu"))
     print(f"autocast=auto (the recipe's default) would use {used} on this machine: {reason}")
     print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {args.env}, batch {cfg.batch_size}, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {args.env}, batch {settings.batch_size}, "
         f"median of {args.rounds} alternating rounds of {args.steps} steps"
     )
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         collect_from_config(cfg, tmp / "data", overwrite=True, device=torch.device("cpu"))
-        rb = load_dataset(tmp / "data", batch_size=int(cfg.batch_size))
+        rb = load_dataset(tmp / "data", batch_size=settings.batch_size)
         env = make_dataset_env(tmp / "data")
         shape = tuple(env.observation_spec["observation"].shape[-3:])
         num_actions = int(env.action_spec.space.n)
@@ -140,15 +141,16 @@ def main() -> None:
         print(f"{'stage':>11} {'autocast':>8} {'library':>14} {'bare passes':>16} {'overhead':>9}")
         for autocast in (None, "bf16"):
             torch.manual_seed(0)
-            psi = build_encoder(shape, cfg.encoder)
+            psi = build_encoder(shape, settings.encoder)
             for name in ("single_step", "multi_step"):
                 if name == "single_step":
-                    stage = single_step_stage(cfg, psi, num_actions, rb.sample)
+                    stage = single_step_stage(settings.single_step, psi, num_actions, rb.sample)
                     bare = bare_single_step(stage, batch, autocast)
                 else:
                     psi.eval().requires_grad_(False)
-                    stage = multi_step_stage(cfg, build_encoder(shape, cfg.encoder), psi, num_actions, rb.sample)
-                    bare = bare_multi_step(stage, batch, autocast, float(cfg.multi_step.gamma))
+                    phi = build_encoder(shape, settings.encoder)
+                    stage = multi_step_stage(settings.multi_step, phi, psi, num_actions, rb.sample)
+                    bare = bare_multi_step(stage, batch, autocast, settings.multi_step.gamma)
                 rate, bare_rate = compare(stage, bare, args.steps, args.rounds, autocast, tmp / f"{name}_{autocast}.pt")
                 print(
                     f"{name:>11} {autocast or 'fp32':>8} {rate:>8.2f} steps/s {bare_rate:>10.2f} steps/s "

@@ -8,18 +8,41 @@ Load the encoders with ``torchrl_simmetric.load_encoder(RUN_DIR, "single_step" |
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 import hydra
 from omegaconf import DictConfig
 
-from torchrl_simmetric.pretrain import run_pretraining
+from torchrl_simmetric.analysis.report import analyse_run
+from torchrl_simmetric.config import run_pretraining_from_config
+from torchrl_simmetric.utils import atomic_write_json
+
+
+def pretrain_and_analyse(cfg: DictConfig) -> dict:
+    """The recipe: the two encoders, then (``analysis.enabled``) what they attend to, recorded
+    in the run's ``summary.json``; returns the summary."""
+    started = time.perf_counter()
+    # 1. data (a dataset folder, or one collected first), 2. psi by inverse dynamics,
+    # 3. phi by the recursive metric on frozen psi: torchrl_simmetric.pretrain.run_pretraining.
+    summary = run_pretraining_from_config(cfg, write_summary=not cfg.analysis.enabled)
+    if not cfg.analysis.enabled:
+        return summary
+    # 4. Attention maps, the corridor and the yardstick (paper Sec. 5.4), into the run folder.
+    run_dir = Path(cfg.out_dir)
+    analysis = analyse_run(run_dir, cfg.analysis, device=summary["device"], progress=True)  # where psi, phi trained
+    # 5. The summary, with the analysis and the whole wall time (written once, at the end: a
+    # run without summary.json is unfinished for recipes/reproduce.py).
+    head = {key: value for key, value in summary.items() if key not in ("wall_s", "config")}
+    wall_s = round(time.perf_counter() - started, 1)
+    summary = {**head, "analysis": analysis, "wall_s": wall_s, "config": summary["config"]}
+    atomic_write_json(run_dir / "summary.json", summary)
+    return summary
 
 
 @hydra.main(config_path="../configs", config_name="pretrain", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    # Steps, each in torchrl_simmetric.pretrain.run_pretraining:
-    # 1. data (a dataset folder, or one collected first), 2. psi by inverse dynamics,
-    # 3. phi by the recursive metric on frozen psi, 4. attention + corridor analysis, 5. summary.
-    summary = run_pretraining(cfg)
+    summary = pretrain_and_analyse(cfg)
     ss, ms = summary["single_step"], summary["multi_step"]
     print(
         f"single-step: accuracy {ss.get('accuracy', float('nan')):.3f} after {ss['steps']} steps; "

@@ -24,10 +24,7 @@ LAYERS = {
     "__init__": 7,  # the package root re-exports
 }
 # Known exceptions, each with its reason; the list only shrinks.
-KNOWN = {
-    # run_pretraining ends with the run's analysis; issue 14 asks for the recipe to call it.
-    ("pretrain", "analysis", "run_pretraining"),
-}
+KNOWN: set[tuple[str, str, str]] = set()
 
 
 def _layer_of(module: str) -> str:

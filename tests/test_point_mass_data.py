@@ -1,6 +1,7 @@
 """Point-mass datasets: the compact records render back the env's own images; recipe + loader."""
 
 import json
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -86,7 +87,6 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     from hydra import compose, initialize_config_dir
 
     from torchrl_simmetric import load_encoder
-    from torchrl_simmetric.pretrain import run_pretraining
 
     overrides = [
         "env=point_mass",
@@ -108,7 +108,7 @@ def test_pretraining_runs_on_the_point_mass(tmp_path):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("pretrain", overrides=overrides)
     assert len(cfg.encoder.kernel_sizes) == 7  # the point mass's deeper encoder (paper A.2)
-    summary = run_pretraining(cfg)
+    summary = runpy.run_path(str(ROOT / "recipes" / "pretrain.py"))["pretrain_and_analyse"](cfg)  # as the recipe does
     assert summary["env"]["name"] == "point_mass"
     phi = load_encoder(tmp_path / "run", "multi_step")
     frames = load_dataset(tmp_path / "run" / "dataset", batch_size=4).sample()["observation"]

@@ -10,8 +10,8 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_simmetric import load_encoder
+from torchrl_simmetric.config import pretrain_settings_from_config, run_pretraining_from_config
 from torchrl_simmetric.data import collect_dataset
-from torchrl_simmetric.pretrain import run_pretraining
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(grid_size=8, num_obstacles=4, min_goal_dist=4, max_steps=30)
@@ -99,9 +99,11 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
 
 def test_resume_continues_with_identical_state(tmp_path, dataset):
     base = [f"dataset={dataset}", "single_step.steps=10", "analysis.enabled=false"]
-    straight = run_pretraining(config(*base, "multi_step.steps=20", f"out_dir={tmp_path / 'a'}"))
-    run_pretraining(config(*base, "multi_step.steps=10", f"out_dir={tmp_path / 'b'}"))
-    resumed = run_pretraining(config(*base, "multi_step.steps=20", f"out_dir={tmp_path / 'b'}", "resume=true"))
+    straight = run_pretraining_from_config(config(*base, "multi_step.steps=20", f"out_dir={tmp_path / 'a'}"))
+    run_pretraining_from_config(config(*base, "multi_step.steps=10", f"out_dir={tmp_path / 'b'}"))
+    resumed = run_pretraining_from_config(
+        config(*base, "multi_step.steps=20", f"out_dir={tmp_path / 'b'}", "resume=true")
+    )
     a = load_encoder(tmp_path / "a", "multi_step").state_dict()
     b = load_encoder(tmp_path / "b", "multi_step").state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -112,7 +114,7 @@ def test_resume_continues_with_identical_state(tmp_path, dataset):
 
 
 def test_bad_input_is_refused_before_training(tmp_path, dataset):
-    run_pretraining(
+    run_pretraining_from_config(
         config(
             f"dataset={dataset}",
             "single_step.steps=2",
@@ -122,11 +124,11 @@ def test_bad_input_is_refused_before_training(tmp_path, dataset):
         )
     )
     with pytest.raises(FileExistsError, match="resume=true"):
-        run_pretraining(config(f"dataset={dataset}", f"out_dir={tmp_path / 'r'}"))
+        run_pretraining_from_config(config(f"dataset={dataset}", f"out_dir={tmp_path / 'r'}"))
     from torchrl_simmetric.data import DatasetError
 
     with pytest.raises(DatasetError, match="no dataset at"):
-        run_pretraining(config(f"dataset={tmp_path / 'missing'}", f"out_dir={tmp_path / 's'}"))
+        run_pretraining_from_config(config(f"dataset={tmp_path / 'missing'}", f"out_dir={tmp_path / 's'}"))
     with pytest.raises(FileNotFoundError, match="finished `python recipes/pretrain.py` run"):
         load_encoder(tmp_path / "nothing", "multi_step")
     with pytest.raises(ValueError, match="kind must be one of"):
@@ -145,12 +147,12 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
         ("multi_step.init=copy", "multi_step.init must be one of fresh, torch, psi, small"),
     ]:
         with pytest.raises(ValueError, match=match):
-            run_pretraining(config(override, f"out_dir={out}"))
+            run_pretraining_from_config(config(override, f"out_dir={out}"))
     with pytest.raises(FileNotFoundError, match="holds no run to continue"):
-        run_pretraining(config(f"dataset={dataset}", f"out_dir={out}", "resume=true"))
+        run_pretraining_from_config(config(f"dataset={dataset}", f"out_dir={out}", "resume=true"))
     assert not out.exists()
     with pytest.raises(ValueError, match="holds nav2d transitions but env=point_mass"):
-        run_pretraining(config(f"dataset={dataset}", "env=point_mass", f"out_dir={tmp_path / 'pm'}"))
+        run_pretraining_from_config(config(f"dataset={dataset}", "env=point_mass", f"out_dir={tmp_path / 'pm'}"))
 
 
 class _Quadratic(torch.nn.Module):
@@ -215,7 +217,7 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
 def test_target_modes_train_from_the_dataset(tmp_path, dataset, overrides):
     """Each target mode runs from the recipe's config on a real dataset: the batches carry what
     the mode reads, the pair terms are logged, no forward model is built without latent_model."""
-    summary = run_pretraining(
+    summary = run_pretraining_from_config(
         config(
             f"dataset={dataset}",
             "single_step.steps=2",
@@ -241,7 +243,13 @@ def test_forward_model_reset_hook(dataset, tmp_path):
     cfg = config(f"dataset={dataset}", "multi_step.reset_model_every=3")
     small = dict(latent_dim=16, hidden_channels=(8, 8, 8, 8, 8))
     psi, phi = CoordConvEncoder((3, 8, 8), **small), CoordConvEncoder((3, 8, 8), **small)
-    stage = multi_step_stage(cfg, phi, psi.requires_grad_(False), 4, load_dataset(dataset, batch_size=8).sample)
+    stage = multi_step_stage(
+        pretrain_settings_from_config(cfg).multi_step,
+        phi,
+        psi.requires_grad_(False),
+        4,
+        load_dataset(dataset, batch_size=8).sample,
+    )
     (hook,) = stage.hooks
     model, opt = stage.loss_module.forward_model, stage.optimizers["forward_model"]
     out = stage.loss_module(stage.sample())

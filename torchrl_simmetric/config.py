@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -9,6 +10,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_simmetric.data import collect_dataset
 from torchrl_simmetric.dqn import DQNRun, DQNSettings, run_dqn_her
+from torchrl_simmetric.pretrain import (
+    DataSettings,
+    MultiStepSettings,
+    PretrainSettings,
+    SingleStepSettings,
+    run_pretraining,
+)
 from torchrl_simmetric.utils import atomic_write_text
 
 __all__ = [
@@ -17,8 +25,10 @@ __all__ = [
     "env_kwargs",
     "list_override",
     "open_run_dir",
+    "pretrain_settings_from_config",
     "resolve_device",
     "run_dqn_her_from_config",
+    "run_pretraining_from_config",
     "to_yaml",
 ]
 
@@ -58,8 +68,6 @@ def open_run_dir(cfg: DictConfig, *, resume_needs_run: bool = False):
     """The recipe's ``out_dir``, created, with the resolved config written into it. A folder
     that already holds a run is refused unless ``cfg.resume``; with ``resume_needs_run``,
     ``resume=true`` on a folder that holds no run (no ``config.yaml``) is refused too."""
-    from pathlib import Path
-
     run_dir = Path(cfg.out_dir)
     if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
         raise FileExistsError(f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir.")
@@ -76,7 +84,8 @@ def open_run_dir(cfg: DictConfig, *, resume_needs_run: bool = False):
 def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: torch.device | None = None):
     """Collect a dataset with a recipe config's collection keys (``env``, ``num_transitions``,
     ``epsilon``, ``num_envs``, ``frames_per_batch``, ``seed``, ``progress``), recording the
-    resolved config in the folder. Shared by ``recipes/collect.py`` and ``recipes/pretrain.py``."""
+    resolved config in the folder (``recipes/collect.py``; ``recipes/pretrain.py`` collects through
+    :func:`pretrain_settings_from_config`'s ``data``)."""
 
     return collect_dataset(
         out_dir,
@@ -143,3 +152,70 @@ def run_dqn_her_from_config(cfg: DictConfig) -> dict:
     (:func:`open_run_dir`); returns the summary."""
     settings, run = dqn_settings_from_config(cfg)
     return run_dqn_her(settings, run, open_run_dir=lambda: open_run_dir(cfg))
+
+
+def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
+    """The pretraining's settings from a ``configs/pretrain.yaml`` config: the one place where
+    the pretraining recipe's config is read (but its ``analysis`` group and ``out_dir``, which
+    ``recipes/pretrain.py`` and :func:`open_run_dir` use as they are). Nothing is checked here
+    but the device: each setting is checked by the part that uses it (see
+    :class:`~torchrl_simmetric.pretrain.PretrainSettings`)."""
+    ss, ms = cfg.single_step, cfg.multi_step
+    data = DataSettings(
+        env_name=cfg.env.name,
+        env_kwargs=env_kwargs(cfg.env),
+        dataset=cfg.dataset,
+        num_transitions=int(cfg.num_transitions),
+        epsilon=float(cfg.epsilon),
+        num_envs=int(cfg.num_envs),
+        frames_per_batch=int(cfg.frames_per_batch),
+    )
+    single_step = SingleStepSettings(
+        steps=int(ss.steps), lr=float(ss.lr), forward_coef=float(ss.forward_coef), from_run=ss.from_run
+    )
+    multi_step = MultiStepSettings(
+        steps=int(ms.steps),
+        lr=float(ms.lr),
+        tau=float(ms.tau),
+        gamma=float(ms.gamma),
+        action_reduction=ms.action_reduction,
+        pairs=ms.pairs,
+        distance_loss=ms.distance_loss,
+        transition=ms.transition,
+        targets=ms.targets,
+        walk_steps=int(ms.walk_steps),
+        walk_groups=int(ms.walk_groups),
+        init=ms.get("init", "fresh"),
+        reset_model_every=ms.reset_model_every,
+        partners=dict(ms.partners or {}),
+        partner_rows=ms.get("partner_rows"),
+        relative_floor=float(ms.relative_floor),
+        base_scale=ms.base_scale,
+    )
+    return PretrainSettings(
+        data=data,
+        encoder=OmegaConf.to_container(cfg.encoder, resolve=True),
+        single_step=single_step,
+        multi_step=multi_step,
+        batch_size=int(cfg.batch_size),
+        autocast=cfg.autocast,
+        log_every=int(cfg.log_every),
+        checkpoint_every=int(cfg.checkpoint_every),
+        logger=cfg.logger,
+        seed=int(cfg.seed),
+        device=resolve_device(cfg.device),
+        resume=bool(cfg.resume),
+        progress=bool(cfg.progress),
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )
+
+
+def run_pretraining_from_config(cfg: DictConfig, *, write_summary: bool = True) -> dict:
+    """:func:`~torchrl_simmetric.pretrain.run_pretraining` on a ``configs/pretrain.yaml``
+    config, in the run folder ``cfg.out_dir`` (:func:`open_run_dir`; ``resume=true`` needs a
+    run there); returns the summary. The analysis of the encoders is ``recipes/pretrain.py``'s
+    (``pretrain_and_analyse``)."""
+    settings = pretrain_settings_from_config(cfg)
+    return run_pretraining(
+        settings, open_run_dir=lambda: open_run_dir(cfg, resume_needs_run=True), write_summary=write_summary
+    )

@@ -157,6 +157,95 @@ def _checkpoint(stage: Stage, step: int, metrics: dict) -> dict:
     }
 
 
+def _resume(stage: Stage, checkpoint_path: Path) -> tuple[int, dict[str, float]]:
+    """Restore ``stage``'s loss module, optimisers and the RNG states from its checkpoint;
+    returns the checkpointed step and metrics."""
+    state = load_checkpoint(checkpoint_path)  # the RNG states are restored with it
+    if state.get("stage") != stage.name:
+        raise RuntimeError(
+            f"{checkpoint_path} is a checkpoint of stage {state.get('stage')!r}, not "
+            f"{stage.name!r}: pass resume=false or another out_dir."
+        )
+    stage.loss_module.load_state_dict(state["loss_module"])
+    for key, opt in stage.optimizers.items():
+        opt.load_state_dict(state["optimizers"][key])
+    return int(state["step"]), dict(state["metrics"])
+
+
+class _LossRecord:
+    """What the steps of a logging window record, kept on the device: the sums of the loss
+    module's outputs, and the first step whose ``loss_*`` terms were not finite (0: none yet)
+    with the terms that were not. The host reads them only when it logs or checkpoints, so a
+    GPU never waits on it per step."""
+
+    def __init__(self, device: torch.device):
+        self.sums: dict[str, torch.Tensor] = {}
+        self.loss_keys: list[str] = []
+        self.first_bad = torch.zeros((), dtype=torch.int64, device=device)
+        self.bad_terms = None
+        self.count = 0
+        self.started = time.perf_counter()
+
+    def add(self, step: int, out: TensorDictBase) -> None:
+        terms = torch.stack([out[key].detach().float() for key in self.loss_keys])
+        bad = ~torch.isfinite(terms)
+        newly = bad.any() & (self.first_bad == 0)
+        self.first_bad = torch.where(newly, step, self.first_bad)
+        self.bad_terms = bad if self.bad_terms is None else torch.where(newly, bad, self.bad_terms)
+        for key, value in out.items():
+            value = value.detach().float()
+            self.sums[key] = self.sums[key] + value if key in self.sums else value
+        self.count += 1
+
+    def check_finite(self, name: str, checkpoint_path: Path, last_saved: int | None) -> None:
+        """Raise ``FloatingPointError`` naming the first non-finite step and its terms, if any."""
+        bad_step = int(self.first_bad)
+        if not bad_step:
+            return
+        names = [key for key, bad in zip(self.loss_keys, self.bad_terms.tolist()) if bad]
+        if last_saved is not None:
+            kept = (
+                f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}. Lower the "
+                "learning rate or turn autocast off; resume=true continues from it"
+            )
+        else:
+            kept = "no checkpoint had been written yet. Lower the learning rate or turn autocast off and start again"
+        raise FloatingPointError(
+            f"{name}: {', '.join(names)} became NaN or inf at step {bad_step}; training stopped and {kept}."
+        )
+
+    def metrics(self) -> dict[str, float]:
+        """The window's mean of each output and its steps/s; starts the next window."""
+        metrics = {key: float(value) / self.count for key, value in self.sums.items()}
+        metrics["steps_per_s"] = self.count / max(time.perf_counter() - self.started, 1e-9)
+        self.sums, self.count, self.started = {}, 0, time.perf_counter()
+        return metrics
+
+
+def _gradient_step(stage: Stage, record: _LossRecord, device: torch.device, autocast: str | None) -> TensorDictBase:
+    """One forward of the loss module on the next batch, one backward of the sum of its
+    ``loss_*`` terms, then a step of each optimiser; returns the loss module's outputs."""
+    batch = stage.sample()
+    with autocast_context(device, autocast):
+        out = stage.loss_module(batch)
+    for opt in stage.optimizers.values():
+        opt.zero_grad(set_to_none=True)
+    if not record.loss_keys:
+        record.loss_keys = [key for key in out.keys() if key.startswith("loss_")]
+    total = sum(out[key] for key in record.loss_keys)
+    total.backward()
+    for opt in stage.optimizers.values():
+        opt.step()
+    return out
+
+
+def _log(logger, stage: Stage, metrics: dict[str, float], step: int, bar) -> None:
+    if logger is not None:
+        for key, value in metrics.items():
+            logger.log_scalar(f"{stage.name}/{key}", value, step=step)
+    bar.set_postfix({k: f"{v:.4g}" for k, v in metrics.items() if k != "steps_per_s"})
+
+
 def train_stage(
     stage: Stage,
     *,
@@ -196,20 +285,7 @@ def train_stage(
     losses are only read back from the device then), and no checkpoint is written after it.
     """
     checkpoint_path = Path(checkpoint_path)
-    start_step = 0
-    metrics: dict[str, float] = {}
-    if resume and checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path)  # the RNG states are restored with it
-        if state.get("stage") != stage.name:
-            raise RuntimeError(
-                f"{checkpoint_path} is a checkpoint of stage {state.get('stage')!r}, not "
-                f"{stage.name!r}: pass resume=false or another out_dir."
-            )
-        stage.loss_module.load_state_dict(state["loss_module"])
-        for key, opt in stage.optimizers.items():
-            opt.load_state_dict(state["optimizers"][key])
-        start_step, metrics = int(state["step"]), dict(state["metrics"])
-
+    start_step, metrics = _resume(stage, checkpoint_path) if resume and checkpoint_path.exists() else (0, {})
     bar = tqdm(
         total=stage.total_steps,
         initial=start_step,
@@ -218,72 +294,23 @@ def train_stage(
         disable=not progress,
         dynamic_ncols=True,
     )
-    # Everything a step records stays on the device: the sums of the outputs, and the first
-    # step whose loss terms were not finite (0: none yet) with the terms that were not. The
-    # host reads them only when it logs or checkpoints, so a GPU never waits on it per step.
-    sums: dict[str, torch.Tensor] = {}
-    loss_keys: list[str] = []
-    first_bad = torch.zeros((), dtype=torch.int64, device=device)
-    bad_terms = None
+    record = _LossRecord(device)
     last_saved = start_step or None  # the step of the checkpoint on disk, if this run has one
-    count = 0
-    started = time.perf_counter()
     step = start_step
-
-    def check_finite() -> None:
-        bad_step = int(first_bad)
-        if bad_step:
-            names = [key for key, bad in zip(loss_keys, bad_terms.tolist()) if bad]
-            if last_saved is not None:
-                kept = (
-                    f"the last good checkpoint (step {last_saved}) is kept at {checkpoint_path}. Lower the "
-                    "learning rate or turn autocast off; resume=true continues from it"
-                )
-            else:
-                kept = (
-                    "no checkpoint had been written yet. Lower the learning rate or turn autocast off and start again"
-                )
-            raise FloatingPointError(
-                f"{stage.name}: {', '.join(names)} became NaN or inf at step {bad_step}; training stopped and {kept}."
-            )
-
     try:
-        for step in range(start_step + 1, stage.total_steps + 1):
-            batch = stage.sample()
-            with autocast_context(device, autocast):
-                out = stage.loss_module(batch)
-            for opt in stage.optimizers.values():
-                opt.zero_grad(set_to_none=True)
-            if not loss_keys:
-                loss_keys = [key for key in out.keys() if key.startswith("loss_")]
-            total = sum(out[key] for key in loss_keys)
-            total.backward()
-            for opt in stage.optimizers.values():
-                opt.step()
-            if stage.updater is not None:
+        for step in range(start_step + 1, stage.total_steps + 1):  # 1.
+            out = _gradient_step(stage, record, device, autocast)  # 2.-4.
+            if stage.updater is not None:  # 5.
                 stage.updater.step()
-            for hook in stage.hooks:
+            for hook in stage.hooks:  # 6.
                 hook(step)
-            terms = torch.stack([out[key].detach().float() for key in loss_keys])
-            bad = ~torch.isfinite(terms)
-            newly = bad.any() & (first_bad == 0)
-            first_bad = torch.where(newly, step, first_bad)
-            bad_terms = bad if bad_terms is None else torch.where(newly, bad, bad_terms)
-            for key, value in out.items():
-                value = value.detach().float()
-                sums[key] = sums[key] + value if key in sums else value
-            count += 1
+            record.add(step, out)
             if step % log_every == 0 or step == stage.total_steps:
-                check_finite()
-                metrics = {key: float(value) / count for key, value in sums.items()}
-                metrics["steps_per_s"] = count / max(time.perf_counter() - started, 1e-9)
-                if logger is not None:
-                    for key, value in metrics.items():
-                        logger.log_scalar(f"{stage.name}/{key}", value, step=step)
-                bar.set_postfix({k: f"{v:.4g}" for k, v in metrics.items() if k != "steps_per_s"})
-                sums, count, started = {}, 0, time.perf_counter()
+                record.check_finite(stage.name, checkpoint_path, last_saved)
+                metrics = record.metrics()
+                _log(logger, stage, metrics, step, bar)
             if step % checkpoint_every == 0 or step == stage.total_steps:
-                check_finite()  # a checkpoint is only ever written from finite losses
+                record.check_finite(stage.name, checkpoint_path, last_saved)  # only finite losses are saved
                 save_checkpoint(checkpoint_path, _checkpoint(stage, step, metrics))
                 last_saved = step
             bar.update(1)

@@ -1,0 +1,208 @@
+"""``recipes/pretrain.py`` in the package, its analysis aside: the data, psi, phi, and the run's
+``summary.json``."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+from torch import nn
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.record.loggers import get_logger
+
+from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
+from torchrl_simmetric.modules.io import build_encoder, load_encoder, save_encoder
+from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_to_mean_distance
+from torchrl_simmetric.pretrain.settings import PretrainSettings
+from torchrl_simmetric.pretrain.stages import check_multi_step, multi_step_data, multi_step_stage, single_step_stage
+from torchrl_simmetric.training import Stage, resolve_autocast, train_stage
+from torchrl_simmetric.utils import atomic_write_json
+
+__all__ = ["run_pretraining"]
+
+
+@dataclass
+class _Run:
+    """What both stages share: the run folder, the device, the data, and how a stage trains."""
+
+    dir: Path
+    device: torch.device
+    dataset: Path
+    rb: TensorDictReplayBuffer  # psi's batches (and phi's, when its targets need nothing more)
+    env: dict  # {"name", "kwargs"} of the env the dataset comes from, saved with each encoder
+    observation_shape: tuple[int, ...]
+    num_actions: int
+    train_kwargs: dict  # train_stage's keyword arguments, the checkpoint aside
+
+    def train(self, stage: Stage) -> dict:
+        """``stage`` trained to its end (or resumed), checkpointed as ``checkpoints/<name>.pt``."""
+        return train_stage(stage, checkpoint_path=self.dir / "checkpoints" / f"{stage.name}.pt", **self.train_kwargs)
+
+
+def _make_logger(name: str | None, run_dir: Path):
+    if name in (None, "none", ""):
+        return None
+    if name == "tensorboard":
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise ImportError("logger=tensorboard needs the tensorboard package: pip install tensorboard") from None
+    if name not in ("csv", "tensorboard"):
+        raise ValueError(f"logger must be csv, tensorboard or none, got {name!r}.")
+    return get_logger(name, logger_name=str(run_dir / "logs"), experiment_name="pretrain")
+
+
+def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device) -> Path:
+    """The dataset folder: ``settings.data.dataset``, or one collected into the run folder."""
+    data, from_run = settings.data, settings.single_step.from_run
+    if data.dataset:
+        path = Path(data.dataset)
+        meta = load_dataset_meta(path)  # fails early, with the fix, on a bad folder
+        if meta["env"]["name"] != data.env_name:
+            raise ValueError(
+                f"the dataset at {path} holds {meta['env']['name']} transitions but env={data.env_name}: pass "
+                f"env={meta['env']['name']} (the encoder config follows the env), or a {data.env_name} dataset."
+            )
+        return path
+    if from_run and (Path(from_run) / "dataset" / "meta.json").exists():
+        return Path(from_run) / "dataset"  # the data psi was trained on
+    path = run_dir / "dataset"
+    if not (path / "meta.json").exists():
+        collect_dataset(
+            path,
+            env_name=data.env_name,
+            env_kwargs=data.env_kwargs,
+            num_transitions=int(data.num_transitions),
+            epsilon=float(data.epsilon),
+            num_envs=int(data.num_envs),
+            frames_per_batch=int(data.frames_per_batch),
+            seed=int(settings.seed),
+            device=device,
+            overwrite=True,
+            progress=bool(settings.progress),
+            extra_files=None if settings.config is None else {"config.yaml": OmegaConf.to_yaml(settings.config)},
+            config=settings.config,
+        )
+    return path
+
+
+def _open_run(settings: PretrainSettings, run_dir: Path, device: torch.device, autocast: str) -> _Run:
+    """The run's data (collected first when no dataset is given) and its logger."""
+    dataset = _dataset(settings, run_dir, device)
+    rb = load_dataset(dataset, batch_size=int(settings.batch_size), device=device)
+    env = make_dataset_env(dataset)
+    train_kwargs = dict(
+        device=device,
+        logger=_make_logger(settings.logger, run_dir),
+        log_every=int(settings.log_every),
+        checkpoint_every=int(settings.checkpoint_every),
+        autocast=autocast,
+        resume=bool(settings.resume),
+        progress=bool(settings.progress),
+    )
+    return _Run(
+        dir=run_dir,
+        device=device,
+        dataset=dataset,
+        rb=rb,
+        env={"name": rb.meta["env"]["name"], "kwargs": rb.meta["env"]["kwargs"]},
+        observation_shape=tuple(env.observation_spec["observation"].shape[-3:]),
+        num_actions=int(env.action_spec.space.n),
+        train_kwargs=train_kwargs,
+    )
+
+
+def _single_step(settings: PretrainSettings, run: _Run) -> tuple[nn.Module, dict]:
+    """psi and its summary: trained here, reloaded on resume, or taken from ``from_run``."""
+    ss = settings.single_step
+    psi = build_encoder(run.observation_shape, settings.encoder).to(run.device)
+    psi_path = run.dir / "single_step_encoder.pt"
+    if ss.from_run:  # reuse a finished run's psi: only phi is trained here
+        source = load_encoder(ss.from_run, "single_step")
+        if source.env != run.env:
+            raise ValueError(
+                f"single_step.from_run={ss.from_run} holds a psi trained on {source.env}, but this run's data is "
+                f"{run.env}: pass that run's dataset (dataset=...) and env settings, or train psi here."
+            )
+        psi = source.to(run.device)  # as it was built there (phi's encoder settings may differ)
+        save_encoder(psi, psi_path, kind="single_step", env=run.env)
+        previous = Path(ss.from_run) / "single_step_summary.json"
+        return psi, {"from_run": str(ss.from_run), **(json.loads(previous.read_text()) if previous.exists() else {})}
+    if settings.resume and psi_path.exists():
+        psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
+        return psi, json.loads((run.dir / "single_step_summary.json").read_text())
+    record = run.train(single_step_stage(ss, psi, run.num_actions, run.rb.sample))
+    save_encoder(psi, psi_path, kind="single_step", env=run.env)
+    atomic_write_json(run.dir / "single_step_summary.json", record)
+    return psi, record
+
+
+def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run) -> dict:
+    """phi trained on the frozen ``psi`` (or resumed), saved; returns its summary."""
+    ms = settings.multi_step
+    psi.eval().requires_grad_(False)
+    phi = build_encoder(run.observation_shape, settings.encoder, init="torch" if ms.init == "torch" else None)
+    phi = phi.to(run.device)
+    extras = multi_step_data(ms)  # the paper's targets need nothing beyond psi's batches
+    needs_more = extras["successors"] or extras["walk_steps"] or extras["partners"]
+    batch_size = int(settings.batch_size)
+    rb = load_dataset(run.dataset, batch_size=batch_size, device=run.device, **extras) if needs_more else run.rb
+    if ms.init == "psi":
+        init_from_base(phi, psi, run.rb.sample()["observation"])
+    elif ms.init == "small":
+        scale_to_mean_distance(phi, run.rb.sample()["observation"], SMALL_START)
+    record = run.train(multi_step_stage(ms, phi, psi, run.num_actions, rb.sample))
+    save_encoder(phi, run.dir / "multi_step_encoder.pt", kind="multi_step", env=run.env)
+    return record
+
+
+def run_pretraining(
+    settings: PretrainSettings, *, open_run_dir: Callable[[], Path], write_summary: bool = True
+) -> dict[str, Any]:
+    """The whole of ``recipes/pretrain.py`` but its analysis: data, psi, phi, summary.
+
+    Every setting is checked before any work, and before ``open_run_dir`` is called: it
+    creates and returns the run folder (:func:`torchrl_simmetric.config.open_run_dir`), so bad
+    input leaves no folder behind. With ``settings.resume``, a stage that finished is skipped
+    and one that did not continues from its checkpoint.
+
+    Returns the summary, also written to the run folder's ``summary.json`` unless
+    ``write_summary`` is false (``recipes/pretrain.py`` writes it itself, once its analysis of
+    the encoders is in it).
+    """
+    started = time.perf_counter()
+    # 1. Inputs, checked by the parts that use them, before any work.
+    device = torch.device(settings.device)
+    autocast, autocast_reason = resolve_autocast(settings.autocast, device)  # an unknown name fails here
+    print(f"autocast={settings.autocast} -> {autocast} ({autocast_reason})", flush=True)
+    check_multi_step(settings.multi_step)  # builds the loss, the target updater and the hooks on stand-ins
+    run_dir = open_run_dir()
+    torch.manual_seed(int(settings.seed))
+
+    # 2. Offline data (collected first when no dataset is given).
+    run = _open_run(settings, run_dir, device, autocast)
+    summary: dict[str, Any] = {
+        "dataset": str(run.dataset),
+        "env": run.env,
+        "device": str(device),
+        "autocast": {"requested": settings.autocast, "used": autocast, "reason": autocast_reason},
+    }
+
+    # 3. Single-step encoder psi: inverse dynamics (eq. 5).
+    psi, summary["single_step"] = _single_step(settings, run)
+
+    # 4. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
+    summary["multi_step"] = _multi_step(settings, psi, run)
+
+    # 5. The summary.
+    summary["wall_s"] = round(time.perf_counter() - started, 1)
+    summary["config"] = settings.config
+    if write_summary:
+        atomic_write_json(run_dir / "summary.json", summary)
+    return summary

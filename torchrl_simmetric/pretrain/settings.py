@@ -1,0 +1,148 @@
+"""The settings of pretraining, as typed values mirroring ``configs/pretrain.yaml``'s groups
+(the recipe's config reaches them through
+:func:`torchrl_simmetric.config.pretrain_settings_from_config`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import torch
+
+__all__ = ["PHI_INITS", "DataSettings", "MultiStepSettings", "PretrainSettings", "SingleStepSettings"]
+
+#: multi_step.init: how phi starts (see configs/pretrain.yaml).
+PHI_INITS = ("fresh", "torch", "psi", "small")
+
+
+def _check_budget(name: str, steps: int, lr: float) -> None:
+    if int(steps) < 1 or not float(lr) > 0:
+        raise ValueError(f"{name}.steps must be >= 1 and {name}.lr > 0, got {steps} and {lr}.")
+
+
+@dataclass(kw_only=True)
+class DataSettings:
+    """The transitions both stages train on: a dataset folder, or one collected into the run
+    folder first (with the names of ``recipes/collect.py``; the run's ``seed``, ``device`` and
+    ``progress`` are used for it too).
+
+    The env's name is checked against the dataset's, and the collection settings by
+    :func:`~torchrl_simmetric.data.collect_dataset`.
+    """
+
+    env_name: str = "nav2d"  # a key of data.dataset.CODECS: nav2d | point_mass
+    env_kwargs: dict = field(default_factory=dict)  # the env's constructor arguments (configs/env/<env>.yaml)
+    dataset: str | None = None  # a folder from recipes/collect.py; None: collect one into out_dir/dataset
+    # Used only when collecting:
+    num_transitions: int = 1_000_000  # paper: 1,000,000 interactions
+    epsilon: float = 0.5  # the env's dataset_epsilon (paper A.1: 0.5 Nav2D, 0.2 point mass)
+    num_envs: int = 1024  # worlds stepped at once by the batched env
+    frames_per_batch: int = 32_768  # transitions per collector batch (memory in flight)
+
+
+@dataclass(kw_only=True)
+class SingleStepSettings:
+    """The single-step stage: psi + the inverse model ID, eq. 5. ``steps`` and ``lr`` are
+    checked here (no component does); ``from_run`` when it is loaded.
+
+    Examples:
+        >>> SingleStepSettings().lr
+        0.0002
+        >>> SingleStepSettings(steps=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: single_step.steps must be >= 1 and single_step.lr > 0, got 0 and 0.0002.
+    """
+
+    steps: int = 1_800  # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to ~0.98 after a
+    # plateau of ~1,100 steps at this lr
+    lr: float = 2e-4  # paper: 2e-4
+    forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
+    # A finished run folder: reuse its psi (and its dataset when there is no dataset) and train
+    # only phi, e.g. to compare multi-step variants on one psi.
+    from_run: str | None = None
+
+    def __post_init__(self) -> None:
+        _check_budget("single_step", self.steps, self.lr)
+
+
+@dataclass(kw_only=True)
+class MultiStepSettings:
+    """The multi-step stage: phi + the forward model P, eqs. 2-4 and Algorithm 1.
+
+    ``steps``, ``lr`` and ``init`` are checked here (no component does); the others by the
+    components that use them (:class:`~torchrl_simmetric.objectives.RecursiveMetricLoss`,
+    :class:`~torchrl_simmetric.objectives.FusedSoftUpdate` for ``tau``, the reset hook), which
+    :func:`~torchrl_simmetric.pretrain.check_multi_step` builds before any work.
+
+    Examples:
+        >>> MultiStepSettings().gamma, MultiStepSettings().base_scale
+        (0.75, 'batch_mean')
+    """
+
+    steps: int = 2_300  # paper: 500_000 (preset=paper)
+    lr: float = 1e-4  # paper: 1e-4
+    tau: float = 0.005  # paper: 0.005 (SoftUpdate)
+    gamma: float = 0.75  # paper: 0.75
+    action_reduction: str = "mean"  # paper: mean; max = bisimulation-style
+    pairs: str = "all"  # paper: all B x B pairs; permutation = DBC-style
+    distance_loss: str = "mse"  # paper eq. 3: mse; released code: smooth_l1; relative | log (see README)
+    transition: str = "deterministic"  # or gaussian (closed-form W2; latent_model only)
+    # paper: latent_model (forward model P, eq. 4) | successors (the true next observation of
+    # every action, no model) | same_action (pairs with equal stored actions) | coupled_walk
+    # (n-step sample along a shared random walk)
+    targets: str = "latent_model"
+    walk_steps: int = 4  # coupled_walk: steps of the walk (the bootstrapped tail weighs gamma^n)
+    walk_groups: int = 1  # coupled_walk: random action sequences per batch (pairs within one only)
+    # torch: a new encoder with PyTorch's default init (the paper does not say; as before) |
+    # latents ~1e-3, phi starts near 0 | fresh: encoder.init | psi: psi's weights scaled to
+    # mean distance 1 | small: a new encoder scaled to mean distance 0.01
+    init: str = "torch"
+    reset_model_every: int | None = None  # latent_model: re-initialise P every N steps (None: never, the paper)
+    # Extra pair terms, each with its weight (0: off, the paper): obstacle: the state vs. the
+    # same state with one more obstacle; move: vs. the agent one cell away (Nav2D).
+    partners: Mapping[str, float] = field(default_factory=lambda: {"obstacle": 0.0, "move": 0.0})
+    partner_rows: int | None = None  # train the pair terms on the first N samples' partners only (None: all)
+    relative_floor: float = 1e-3  # distance_loss=relative|log: floor e, in units of the mean target
+    # deviation: paper uses none; C / batch mean keeps the target's scale near 1, without which
+    # phi learns no picture in a CPU budget (see README)
+    base_scale: str = "batch_mean"
+
+    def __post_init__(self) -> None:
+        _check_budget("multi_step", self.steps, self.lr)
+        if self.init not in PHI_INITS:
+            raise ValueError(f"multi_step.init must be one of {', '.join(PHI_INITS)}, got {self.init!r}.")
+
+
+@dataclass(kw_only=True)
+class PretrainSettings:
+    """What :func:`~torchrl_simmetric.pretrain.run_pretraining` trains with (paper Sec. 4,
+    appendix A.2): the data, the encoders' architecture, both stages, and the run's own
+    settings. ``autocast`` is checked by :func:`~torchrl_simmetric.training.resolve_autocast`,
+    ``logger`` when the logger is made.
+
+    Examples:
+        >>> encoder = {"latent_dim": 16, "hidden_channels": [8] * 5, "kernel_sizes": [1, 1, 1, 3, 3, 3],
+        ...            "pool_after": [1, 1, 1, 2, 2, 1]}
+        >>> settings = PretrainSettings(data=DataSettings(env_kwargs={"grid_size": 8}), encoder=encoder)
+        >>> settings.batch_size, settings.multi_step.targets
+        (128, 'latent_model')
+    """
+
+    data: DataSettings
+    encoder: Mapping  # the architecture of psi and phi (configs/encoder/<env>.yaml)
+    single_step: SingleStepSettings = field(default_factory=SingleStepSettings)
+    multi_step: MultiStepSettings = field(default_factory=MultiStepSettings)
+    batch_size: int = 128  # paper: 128
+    # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU with
+    # amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16 is slower than fp32);
+    # bf16 | none force it
+    autocast: str | None = "auto"
+    log_every: int = 50
+    checkpoint_every: int = 250
+    logger: str | None = "csv"  # csv | tensorboard | none
+    seed: int = 0
+    device: str | torch.device = "cpu"
+    resume: bool = False  # continue the run folder's stages from their checkpoints
+    progress: bool = True
+    config: dict | None = None  # recorded in summary.json (and a collected dataset): the recipe's resolved config
