@@ -11,13 +11,14 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from torchrl_simmetric.config import reproduce_settings_from_config
 from torchrl_simmetric.reproduce import run_reproduce
 
 
 @hydra.main(config_path="../configs", config_name="reproduce", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     preset = HydraConfig.get().runtime.choices.get("preset", "default")
-    run_reproduce(cfg, preset)
+    run_reproduce(reproduce_settings_from_config(cfg, preset))
 
 
 if __name__ == "__main__":

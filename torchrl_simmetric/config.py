@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -218,4 +219,44 @@ def run_pretraining_from_config(cfg: DictConfig, *, write_summary: bool = True) 
     settings = pretrain_settings_from_config(cfg)
     return run_pretraining(
         settings, open_run_dir=lambda: open_run_dir(cfg, resume_needs_run=True), write_summary=write_summary
+    )
+
+
+@dataclass(frozen=True)
+class ReproduceSettings:
+    """What ``recipes/reproduce.py`` runs (:func:`torchrl_simmetric.reproduce.run_reproduce`)."""
+
+    out_dir: Path
+    preset: str  # the preset the stages get, e.g. "cpu"
+    env_name: str
+    common: tuple[str, ...]  # overrides every stage gets: preset, device, the env group and its arguments
+    seed: int  # of the pretraining run
+    progress: bool
+    inits: tuple[str, ...]
+    seeds: tuple[int, ...]
+    launcher: str  # the DQN multirun's Hydra launcher
+    n_jobs: int  # parallel DQN runs (joblib only)
+    pretrain_overrides: tuple[str, ...]
+    dqn_overrides: tuple[str, ...]
+    config_yaml: str  # the resolved config, recorded in out_dir
+
+
+def reproduce_settings_from_config(cfg: DictConfig, preset: str) -> ReproduceSettings:
+    """``configs/reproduce.yaml`` (with its preset's name) as :class:`ReproduceSettings`."""
+    extra = {"dataset_epsilon": cfg.env.dataset_epsilon} if "dataset_epsilon" in cfg.env else {}
+    env_overrides = [f"env={cfg.env.name}", *(f"env.{k}={v}" for k, v in {**env_kwargs(cfg.env), **extra}.items())]
+    return ReproduceSettings(
+        out_dir=Path(cfg.out_dir).resolve(),
+        preset=preset,
+        env_name=str(cfg.env.name),
+        common=(f"preset={preset}", f"device={cfg.device}", *env_overrides),
+        seed=int(cfg.seed),
+        progress=bool(cfg.progress),
+        inits=tuple(str(i) for i in cfg.inits),
+        seeds=tuple(int(s) for s in cfg.seeds),
+        launcher=str(cfg.launcher),
+        n_jobs=int(cfg.n_jobs),
+        pretrain_overrides=tuple(str(o) for o in cfg.pretrain_overrides),
+        dqn_overrides=tuple(str(o) for o in cfg.dqn_overrides),
+        config_yaml=OmegaConf.to_yaml(cfg, resolve=True),
     )

@@ -15,21 +15,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
-
 from torchrl_simmetric.analysis.curves import aggregate, load_histories, plot_figure2, results_table, summarise
-from torchrl_simmetric.config import env_kwargs
+from torchrl_simmetric.config import ReproduceSettings
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
 
 __all__ = ["run_reproduce"]
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
-
-
-def _env_overrides(cfg: DictConfig) -> list[str]:
-    """The env group and its constructor arguments, as overrides for the recipes."""
-    extra = {"dataset_epsilon": cfg.env.dataset_epsilon} if "dataset_epsilon" in cfg.env else {}
-    return [f"env={cfg.env.name}", *(f"env.{k}={v}" for k, v in {**env_kwargs(cfg.env), **extra}.items())]
 
 
 def _run(cmd: list[str], threads: int | None = None) -> None:
@@ -42,11 +34,14 @@ def _run(cmd: list[str], threads: int | None = None) -> None:
     subprocess.run(cmd, check=True, env=env)
 
 
-def run_reproduce(cfg: DictConfig, preset: str) -> dict:
-    root = Path(cfg.out_dir).resolve()
+def run_reproduce(settings: ReproduceSettings) -> dict:
+    """Pretraining, the DQN multirun over inits x seeds, then Fig. 2 and the tables, into
+    ``settings.out_dir``; returns the table (per init: AUC, final success, their standard errors)."""
+    s = settings
+    root = s.out_dir
     root.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(root / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    common = [f"preset={preset}", f"device={cfg.device}", *_env_overrides(cfg)]
+    atomic_write_text(root / "config.yaml", s.config_yaml)
+    common = list(s.common)
     pretrain_dir = root / "pretrain"
 
     # 1-2. Data and the two encoders (resumable: a finished stage is skipped).
@@ -56,29 +51,29 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
                 sys.executable,
                 str(RECIPES / "pretrain.py"),
                 *common,
-                f"seed={cfg.seed}",
+                f"seed={s.seed}",
                 f"out_dir={pretrain_dir}",
                 f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
-                f"progress={cfg.progress}",
-                *list(cfg.pretrain_overrides),
+                f"progress={str(s.progress).lower()}",
+                *s.pretrain_overrides,
             ]
         )
 
     # 3. DQN+HER for every init x seed, one Hydra multirun (resume=true: rerunning the command
     # continues killed runs from their checkpoints and only re-summarises finished ones).
     sweep = root / "dqn"
-    inits = ",".join(cfg.inits)
-    seeds = ",".join(str(s) for s in cfg.seeds)
+    inits = ",".join(s.inits)
+    seeds = ",".join(str(seed) for seed in s.seeds)
     # joblib runs n_jobs here, each with its share of the cores; another launcher (a cluster's
     # submitit_slurm) takes its own options through dqn_overrides.
-    local = cfg.launcher == "joblib"
+    local = s.launcher == "joblib"
     _run(
         [
             sys.executable,
             str(RECIPES / "dqn_her.py"),
             "--multirun",
-            f"hydra/launcher={cfg.launcher}",
-            *([f"hydra.launcher.n_jobs={cfg.n_jobs}"] if local else []),
+            f"hydra/launcher={s.launcher}",
+            *([f"hydra.launcher.n_jobs={s.n_jobs}"] if local else []),
             f"hydra.sweep.dir={root / '.hydra_sweep'}",
             *common,
             f"init={inits}",
@@ -87,15 +82,15 @@ def run_reproduce(cfg: DictConfig, preset: str) -> dict:
             f"out_dir={sweep}/${{init}}_${{seed}}",
             "resume=true",
             "progress=false",
-            *list(cfg.dqn_overrides),
+            *s.dqn_overrides,
         ],
-        threads=max(1, (os.cpu_count() or 1) // int(cfg.n_jobs)) if local else None,
+        threads=max(1, (os.cpu_count() or 1) // s.n_jobs) if local else None,
     )
 
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)
     curves = aggregate(runs, "success_rate")
-    plot_figure2(curves, root / "figure2.png", title=f"{cfg.env.name} ({preset} preset)")
+    plot_figure2(curves, root / "figure2.png", title=f"{s.env_name} ({s.preset} preset)")
     table = summarise(curves)
     markdown = results_table(table)
     atomic_write_text(root / "results.md", markdown + "\n")
