@@ -146,8 +146,10 @@ def test_hindsight_replay_on_the_point_mass_relabels_goal_reward_termination_and
     torch.manual_seed(0)
     sample = rb.sample(256)
     distance = (sample["next", "achieved_goal"] - sample["desired_goal"]).norm(dim=-1)
-    # Terminated (and the reward) follow the relabelled goal, within the radius.
-    assert torch.equal(sample["next", "terminated"].squeeze(-1), distance <= env.goal_radius + 1e-3)
+    # Terminated (and the reward) follow the relabelled goal, within the radius (away from its
+    # edge, where float32 positions decide either way: seen at 0.5003 with radius 0.5).
+    clear = (distance - env.goal_radius).abs() > 1e-3
+    assert torch.equal(sample["next", "terminated"].squeeze(-1)[clear], (distance <= env.goal_radius)[clear])
     assert torch.equal(sample["next", "reward"].squeeze(-1), sample["next", "terminated"].squeeze(-1).float() - 1)
     assert bool(sample["next", "terminated"].any())
     # The image shows the relabelled goal: the goal line points at it.

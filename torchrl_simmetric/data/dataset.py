@@ -168,53 +168,21 @@ def collect_dataset(
     tmp_dir.mkdir()
     started = time.perf_counter()
     try:
-        transitions = ReplayBuffer(
-            storage=LazyMemmapStorage(num_transitions, scratch_dir=tmp_dir / "transitions"),
-            batch_size=1,
-        )
-        collector = Collector(
-            env,
-            policy,
-            frames_per_batch=frames_per_batch,
-            total_frames=-1,
-            device=device,
-            storing_device="cpu",
-            auto_register_policy_transforms=False,
-            return_same_td=True,  # each batch is encoded before the next one is collected
-        )
-        episodes = _EpisodeIndex(codec, num_envs)
-        bar = tqdm(total=num_transitions, unit="tr", desc="collecting", disable=not progress, smoothing=0.1)
-        written = 0
-        try:
-            for batch in collector:
-                frames = batch.reshape(-1)[: num_transitions - written]
-                transitions.extend(codec.transition_record(frames, episodes.add(frames)))
-                written += len(frames)
-                bar.update(len(frames))
-                if written >= num_transitions:
-                    break
-        finally:
-            bar.close()
-            collector.shutdown()
-        torch.cat(episodes.records).memmap_(tmp_dir / "episodes")
-        # The memmap files already hold every record (written through the page cache); only
-        # their key list is read here, and the storage is released before the rename.
-        keys = transitions.storage._storage.keys(include_nested=True, leaves_only=True)
+        keys, episodes = _collect_into(tmp_dir, env, policy, codec, num_transitions, frames_per_batch, device, progress)
         meta = {
             "format": FORMAT,
             "version": VERSION,
             "env": {"name": env_name, "kwargs": {**env.constructor_kwargs}},
             "collection": config,
             "num_transitions": num_transitions,
-            "num_episodes": episodes.count,
+            "num_episodes": episodes,
             "bytes_on_disk": _folder_bytes(tmp_dir),
             "collection_seconds": round(time.perf_counter() - started, 3),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            "transition_keys": sorted("/".join(k) if isinstance(k, tuple) else k for k in keys),
+            "transition_keys": keys,
         }
         for name, text in (extra_files or {}).items():
             (tmp_dir / name).write_text(text)
-        del transitions, keys
         atomic_write_json(tmp_dir / META_FILE, meta)
         if out_dir.exists():
             shutil.rmtree(out_dir)
@@ -223,6 +191,45 @@ def collect_dataset(
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
     return out_dir
+
+
+def _collect_into(tmp_dir: Path, env, policy, codec, num_transitions: int, frames_per_batch: int, device, progress):
+    """Run the collector until ``num_transitions`` compact records are in
+    ``tmp_dir/transitions`` (a memory-mapped TorchRL storage) and the episode records in
+    ``tmp_dir/episodes``; returns (the records' sorted key names, the number of episodes)."""
+    transitions = ReplayBuffer(
+        storage=LazyMemmapStorage(num_transitions, scratch_dir=tmp_dir / "transitions"),
+        batch_size=1,
+    )
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        device=device,
+        storing_device="cpu",
+        auto_register_policy_transforms=False,
+        return_same_td=True,  # each batch is encoded before the next one is collected
+    )
+    episodes = _EpisodeIndex(codec, env.batch_size[0])
+    bar = tqdm(total=num_transitions, unit="tr", desc="collecting", disable=not progress, smoothing=0.1)
+    written = 0
+    try:
+        for batch in collector:
+            frames = batch.reshape(-1)[: num_transitions - written]
+            transitions.extend(codec.transition_record(frames, episodes.add(frames)))
+            written += len(frames)
+            bar.update(len(frames))
+            if written >= num_transitions:
+                break
+    finally:
+        bar.close()
+        collector.shutdown()
+    torch.cat(episodes.records).memmap_(tmp_dir / "episodes")
+    # The memmap files already hold every record (written through the page cache); only their
+    # key list is read here, and the storage is released (returned from here) before the rename.
+    keys = transitions.storage._storage.keys(include_nested=True, leaves_only=True)
+    return sorted("/".join(k) if isinstance(k, tuple) else k for k in keys), episodes.count
 
 
 class _EpisodeIndex:
