@@ -1,12 +1,13 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default took 12.5 min with bf16 on an earlier session's 2-core CPU (where bf16 ran faster); ~30-47 min
-# in fp32 on a Xeon @ 2.00GHz without bf16 (estimated from bench_pretrain and bench_objectives). preset=paper: the paper's budget.
+# The default (Nav2D: objective=fidelity, 600 phi steps) took 86 min in fp32 on one shared thread of an AMD EPYC;
+# with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU. preset=paper: the paper's budget.
 defaults:
   - _self_
   - env: nav2d
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
-  - objective: paper    # phi's objective: paper | fidelity (configs/objective/; Nav2D only)
+  - objective: ${env}   # phi's objective: nav2d -> fidelity, point_mass -> paper (configs/objective/);
+                        # objective=paper | fidelity names one (fidelity: Nav2D only)
   - preset: default
   - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
@@ -27,7 +28,7 @@ single_step:                # psi + inverse model ID, eq. 5
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
                             # and train only phi, e.g. to compare multi-step variants on one psi
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
-  steps: 2_300              # paper: 500_000 (preset=paper)
+  steps: 2_300              # paper: 500_000 (preset=paper); objective=fidelity (the Nav2D default) sets 600
   lr: 1e-4                  # paper: 1e-4
   tau: 0.005                # paper: 0.005 (SoftUpdate)
   gamma: 0.75               # paper: 0.75

@@ -240,7 +240,7 @@ def test_forward_model_reset_hook(dataset, tmp_path):
     from torchrl_simmetric.modules import CoordConvEncoder
     from torchrl_simmetric.pretrain import multi_step_stage
 
-    cfg = config(f"dataset={dataset}", "multi_step.reset_model_every=3")
+    cfg = config(f"dataset={dataset}", "objective=paper", "multi_step.reset_model_every=3")  # P: the latent model
     small = dict(latent_dim=16, hidden_channels=(8, 8, 8, 8, 8))
     psi, phi = CoordConvEncoder((3, 8, 8), **small), CoordConvEncoder((3, 8, 8), **small)
     stage = multi_step_stage(

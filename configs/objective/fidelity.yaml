@@ -4,8 +4,11 @@
 # pairs as loss terms of their own (weight 10 each, on 32 samples' partners per batch), a
 # 10x faster learner and target, and a phi that starts near 0 (PyTorch's default init: its
 # latents vary ~1e-3), so that it grows only the distances the targets ask for.
+# The default on Nav2D (configs/objective/nav2d.yaml).
 #   python recipes/pretrain.py objective=fidelity
 multi_step:
+  steps: 600                # deviation: 2,300 with objective=paper (a step costs ~2-2.6x: 600 take about
+                            # the time of 1,500 paper steps; paper: 500,000, preset=paper)
   targets: successors       # deviation: paper latent_model
   lr: 1e-3                  # deviation: paper 1e-4
   tau: 0.05                 # deviation: paper 0.005

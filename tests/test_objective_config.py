@@ -1,0 +1,45 @@
+"""phi's objective follows the env unless one is named: objective=fidelity on Nav2D (the
+measured choice, README "Fidelity"), the paper's on the point mass (no tabular partners)."""
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def pretrain_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("pretrain", overrides=list(overrides))
+
+
+def objective_file(name):
+    """The multi_step block a configs/objective/<name>.yaml sets, read from the file itself."""
+    return OmegaConf.to_container(OmegaConf.load(ROOT / "configs" / "objective" / f"{name}.yaml").multi_step)
+
+
+def assert_sets(cfg, block):
+    for key, value in block.items():
+        assert cfg.multi_step[key] == value, key
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ((), "fidelity"),
+        (("env=point_mass",), "paper"),
+        (("objective=paper",), "paper"),
+        (("env=point_mass", "objective=paper"), "paper"),
+        (("preset=cpu",), "fidelity"),
+        (("preset=point_mass_cpu",), "paper"),  # the preset switches the env inside its own defaults
+    ],
+)
+def test_the_objective_follows_the_env_unless_named(overrides, expected):
+    assert_sets(pretrain_cfg(*overrides), objective_file(expected))
+
+
+def test_a_preset_budget_still_wins_over_the_objective_budget():
+    assert pretrain_cfg("preset=paper").multi_step.steps == 500_000
+    assert pretrain_cfg("preset=paper", "env=point_mass").multi_step.steps == 500_000
