@@ -23,17 +23,20 @@ from torchrl_simmetric.config import collect_from_config, pretrain_settings_from
 from torchrl_simmetric.data import load_dataset, make_dataset_env
 from torchrl_simmetric.pretrain import build_encoder, multi_step_data, multi_step_stage, single_step_stage
 
+#: Each phi variant is the paper's objective with the overrides named (Nav2D's default is now
+#: objective=fidelity, so they name objective=paper first), or objective=fidelity itself.
 VARIANTS = {
     "psi (single step)": None,
     "paper": ["objective=paper"],
-    "successors": ["multi_step.targets=successors"],
+    "successors": ["objective=paper", "multi_step.targets=successors"],
     "successors + pairs (all 128)": [
+        "objective=paper",
         "multi_step.targets=successors",
         "multi_step.partners.obstacle=10",
         "multi_step.partners.move=10",
     ],
     "fidelity (pairs on 32)": ["objective=fidelity"],
-    "coupled walk 4": ["multi_step.targets=coupled_walk"],
+    "coupled walk 4": ["objective=paper", "multi_step.targets=coupled_walk"],
 }
 
 

@@ -121,7 +121,9 @@ def main() -> None:
     args = parser.parse_args()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         cfg = compose(
-            "pretrain", overrides=[f"env={args.env}", f"num_transitions={args.transitions}", "progress=false"]
+            "pretrain",
+            # the paper's Algorithm 1 (with the forward model P), whatever the env's default objective
+            overrides=[f"env={args.env}", "objective=paper", f"num_transitions={args.transitions}", "progress=false"],
         )
     settings = pretrain_settings_from_config(cfg)
     used, reason = resolve_autocast("auto", torch.device("cpu"))
