@@ -17,9 +17,9 @@ from pathlib import Path
 
 CHILD = """
 import sys, time, json, resource
-from torchrl_simmetric.data import collect_dataset, load_dataset_meta
+from torchrl_simmetric.data import CollectionSettings, collect_dataset, load_dataset_meta
 start = time.perf_counter()
-collect_dataset(sys.argv[1], num_transitions=int(sys.argv[2]), overwrite=True, progress=False)
+collect_dataset(sys.argv[1], CollectionSettings(num_transitions=int(sys.argv[2])), overwrite=True, progress=False)
 wall = time.perf_counter() - start
 meta = load_dataset_meta(sys.argv[1])
 print(json.dumps({"wall_s": wall, "meta": meta,

@@ -23,7 +23,7 @@ import mujoco
 import torch
 import torch.nn.functional as F
 
-from torchrl_simmetric.data import collect_dataset, load_dataset_meta
+from torchrl_simmetric.data import CollectionSettings, collect_dataset, load_dataset_meta
 from torchrl_simmetric.envs import EgocentricPointMassEnv, render_egocentric
 
 
@@ -129,15 +129,14 @@ def main() -> None:
     if args.collect:
         with tempfile.TemporaryDirectory() as tmp:
             started = time.perf_counter()
-            out = collect_dataset(
-                f"{tmp}/pm",
+            settings = CollectionSettings(
                 env_name="point_mass",
                 num_transitions=args.collect,
                 epsilon=0.2,
                 num_envs=args.collect_envs,
                 frames_per_batch=args.collect_envs * 32,
-                progress=False,
             )
+            out = collect_dataset(f"{tmp}/pm", settings, progress=False)
             seconds = time.perf_counter() - started
             meta = load_dataset_meta(out)
         rate = args.collect / seconds

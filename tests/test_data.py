@@ -7,7 +7,7 @@ import torch
 from conftest import python_bfs, python_move
 from tensordict import MemoryMappedTensor
 
-from torchrl_simmetric.data import DatasetError, collect_dataset, load_dataset, make_dataset_env
+from torchrl_simmetric.data import CollectionSettings, DatasetError, collect_dataset, load_dataset, make_dataset_env
 from torchrl_simmetric.data import dataset as dataset_module
 
 ENV = dict(grid_size=10, num_obstacles=6, min_goal_dist=5, max_steps=30)
@@ -16,16 +16,10 @@ ENV = dict(grid_size=10, num_obstacles=6, min_goal_dist=5, max_steps=30)
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("data") / "nav2d"
-    collect_dataset(
-        out,
-        env_kwargs=ENV,
-        num_transitions=20_000,
-        epsilon=0.5,
-        num_envs=64,
-        frames_per_batch=2048,
-        seed=0,
-        progress=False,
+    settings = CollectionSettings(
+        env_kwargs=ENV, num_transitions=20_000, epsilon=0.5, num_envs=64, frames_per_batch=2048
     )
+    collect_dataset(out, settings, seed=0, progress=False)
     return out
 
 
@@ -141,27 +135,30 @@ def test_interrupted_collection_leaves_nothing_loadable(tmp_path, monkeypatch):
     monkeypatch.setattr(dataset_module.Nav2DCodec, "transition_record", interrupt_on_second_batch)
     out = tmp_path / "ds"
     with pytest.raises(KeyboardInterrupt):
-        collect_dataset(out, env_kwargs=ENV, num_transitions=8192, num_envs=64, frames_per_batch=1024, progress=False)
+        settings = CollectionSettings(env_kwargs=ENV, num_transitions=8192, num_envs=64, frames_per_batch=1024)
+        collect_dataset(out, settings, progress=False)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
 
 
 def test_bad_collection_arguments(tmp_path, small_dataset):
     with pytest.raises(FileExistsError, match="overwrite"):
-        collect_dataset(small_dataset, env_kwargs=ENV, num_transitions=10, progress=False)
+        collect_dataset(small_dataset, CollectionSettings(env_kwargs=ENV, num_transitions=10), progress=False)
     with pytest.raises(ValueError, match="epsilon must lie in"):
-        collect_dataset(tmp_path / "x", env_kwargs=ENV, num_transitions=10, epsilon=1.5, progress=False)
+        collect_dataset(
+            tmp_path / "x", CollectionSettings(env_kwargs=ENV, num_transitions=10, epsilon=1.5), progress=False
+        )
     with pytest.raises(ValueError, match="num_transitions must be a positive integer"):
-        collect_dataset(tmp_path / "y", env_kwargs=ENV, num_transitions=0, progress=False)
+        collect_dataset(tmp_path / "y", CollectionSettings(env_kwargs=ENV, num_transitions=0), progress=False)
     with pytest.raises(ValueError, match="no dataset codec for env 'cartpole'"):
-        collect_dataset(tmp_path / "z", env_name="cartpole", num_transitions=10, progress=False)
+        collect_dataset(tmp_path / "z", CollectionSettings(env_name="cartpole", num_transitions=10), progress=False)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_same_seed_same_dataset(tmp_path):
-    kwargs = dict(env_kwargs=ENV, num_transitions=3000, num_envs=32, frames_per_batch=512, seed=5, progress=False)
-    a = load_dataset(collect_dataset(tmp_path / "a", **kwargs))
-    b = load_dataset(collect_dataset(tmp_path / "b", **kwargs))
+    settings = CollectionSettings(env_kwargs=ENV, num_transitions=3000, num_envs=32, frames_per_batch=512)
+    a = load_dataset(collect_dataset(tmp_path / "a", settings, seed=5, progress=False))
+    b = load_dataset(collect_dataset(tmp_path / "b", settings, seed=5, progress=False))
     ta, tb = a[torch.arange(3000)], b[torch.arange(3000)]
     assert (ta == tb).all()
 
@@ -170,15 +167,10 @@ def test_round_trip_observations_identical_to_what_the_env_produced(tmp_path):
     """Replay the stored actions in a fresh env with the collection's seed: every stored
     observation must be exactly the env's, with the goal channel masked."""
     num_envs, steps, batches = 16, 8, 4
-    out = collect_dataset(
-        tmp_path / "rt",
-        env_kwargs=ENV,
-        num_transitions=num_envs * steps * batches,
-        num_envs=num_envs,
-        frames_per_batch=num_envs * steps,
-        seed=3,
-        progress=False,
+    settings = CollectionSettings(
+        env_kwargs=ENV, num_transitions=num_envs * steps * batches, num_envs=num_envs, frames_per_batch=num_envs * steps
     )
+    out = collect_dataset(tmp_path / "rt", settings, seed=3, progress=False)
     data = load_dataset(out)[torch.arange(num_envs * steps * batches)]
     data = data.reshape(batches, num_envs, steps)  # collector batches are [envs, time], flattened
     env = make_dataset_env(out, batch_size=(num_envs,), seed=3)

@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_dir
 
 from torchrl_simmetric import load_encoder
 from torchrl_simmetric.config import pretrain_settings_from_config, run_pretraining_from_config
-from torchrl_simmetric.data import collect_dataset
+from torchrl_simmetric.data import CollectionSettings, collect_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(grid_size=8, num_obstacles=4, min_goal_dist=4, max_steps=30)
@@ -34,9 +34,8 @@ TINY = [
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("pre") / "data"
-    return collect_dataset(
-        out, env_kwargs=ENV, num_transitions=4000, num_envs=64, frames_per_batch=1024, progress=False
-    )
+    settings = CollectionSettings(env_kwargs=ENV, num_transitions=4000, num_envs=64, frames_per_batch=1024)
+    return collect_dataset(out, settings, progress=False)
 
 
 def config(*overrides):

@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_simmetric.data import collect_dataset
+from torchrl_simmetric.data import CollectionSettings, collect_dataset
 from torchrl_simmetric.dqn import DQNRun, DQNSettings, run_dqn_her
 from torchrl_simmetric.pretrain import (
     DataSettings,
@@ -88,19 +88,21 @@ def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: to
     resolved config in the folder (``recipes/collect.py``; ``recipes/pretrain.py`` collects through
     :func:`pretrain_settings_from_config`'s ``data``)."""
 
-    return collect_dataset(
-        out_dir,
+    settings = CollectionSettings(
         env_name=cfg.env.name,
         env_kwargs=env_kwargs(cfg.env),
         num_transitions=int(cfg.num_transitions),
         epsilon=float(cfg.epsilon),
         num_envs=int(cfg.num_envs),
         frames_per_batch=int(cfg.frames_per_batch),
+    )
+    return collect_dataset(
+        out_dir,
+        settings,
         seed=int(cfg.seed),
         device=device if device is not None else resolve_device(cfg.device),
         overwrite=overwrite,
         progress=bool(cfg.progress),
-        extra_files={"config.yaml": to_yaml(cfg)},
         config=OmegaConf.to_container(cfg, resolve=True),
     )
 

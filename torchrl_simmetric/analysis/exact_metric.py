@@ -289,6 +289,11 @@ def _one_move_cells(obstacles: torch.Tensor, agent: torch.Tensor) -> torch.Tenso
     return moved[(moved != agent).any(-1)]
 
 
+#: The exact solves' stopping tolerance (within ``tol * gamma / (1 - gamma)`` of the fixed point;
+#: the smallest attentions kept are ``1e-6`` of a one-move unit).
+YARDSTICK_TOL = 1e-8
+
+
 @torch.no_grad()
 def fidelity_yardstick(
     base_encoder: nn.Module,
@@ -301,9 +306,7 @@ def fidelity_yardstick(
     cells_per_distance: int = 4,
     gamma: float = 0.75,
     action_reduction: str | ActionReduction = "mean",
-    tol: float = 1e-8,
     seed: int = 0,
-    batch_size: int | None = None,
 ) -> dict:
     """phi's obstacle attention beside the exact fixed point of eq. 2 on psi, each in its own
     one-move unit: the yardstick of how faithfully phi learned its training target.
@@ -339,8 +342,8 @@ def fidelity_yardstick(
     obstacles, agent = obstacles.cpu(), agent.cpu()
     goal = None if goal is None else goal.cpu()
     n, height, width = obstacles.shape
-    batch_size = batch_size or max(64, 131_072 // (height * width))  # 2^17 pixels a chunk: cache-friendlier
-    solve = {"gamma": gamma, "action_reduction": action_reduction, "tol": tol, "batch_size": batch_size}
+    batch_size = max(64, 131_072 // (height * width))  # encoder batches of 2^17 pixels: cache-friendlier
+    solve = {"gamma": gamma, "action_reduction": action_reduction, "tol": YARDSTICK_TOL, "batch_size": batch_size}
     gen = torch.Generator().manual_seed(seed)
     rel = {key: torch.full((n, max_distance), math.nan, dtype=torch.float64) for key in ("exact", "phi", "psi")}
     num_cells = torch.zeros(max_distance, dtype=torch.int64)

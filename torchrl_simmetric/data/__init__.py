@@ -2,6 +2,7 @@
 
 from torchrl_simmetric.data.dataset import (
     CODECS,
+    CollectionSettings,
     DatasetError,
     ExpertPolicy,
     collect_dataset,
@@ -16,6 +17,7 @@ from torchrl_simmetric.data.point_mass_codec import PointMassCodec, PointMassDec
 
 __all__ = [
     "CODECS",
+    "CollectionSettings",
     "DatasetError",
     "ExpertPolicy",
     "GoalReplayBuffer",

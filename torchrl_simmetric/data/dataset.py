@@ -18,10 +18,13 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
+import yaml
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
@@ -35,6 +38,7 @@ from torchrl_simmetric.data.point_mass_codec import PointMassCodec
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
+    "CollectionSettings",
     "DatasetError",
     "ExpertPolicy",
     "collect_dataset",
@@ -91,76 +95,76 @@ def _codec(env_name: str, env_kwargs: dict):
         raise ValueError(f"no dataset codec for env {env_name!r}: choose one of {sorted(CODECS)}.") from None
 
 
+@dataclass(kw_only=True)
+class CollectionSettings:
+    """What :func:`collect_dataset` collects (checked there, when it collects).
+
+    Examples:
+        >>> CollectionSettings(env_kwargs={"grid_size": 8}, num_transitions=4096).epsilon
+        0.5
+    """
+
+    env_name: str = "nav2d"  # a key of CODECS: nav2d | point_mass
+    env_kwargs: dict = field(default_factory=dict)  # env constructor arguments (grid_size, num_obstacles, ...)
+    num_transitions: int = 1_000_000  # paper: 1,000,000 interactions
+    epsilon: float = 0.5  # probability of a uniform random action (paper A.1: 0.5 Nav2D, 0.2 point mass)
+    num_envs: int = 1024  # worlds stepped at once by the batched env
+    frames_per_batch: int = 32_768  # transitions per collector batch (bounds the memory in flight)
+
+
 def collect_dataset(
     out_dir: str | os.PathLike,
+    settings: CollectionSettings | None = None,
     *,
-    env_name: str = "nav2d",
-    env_kwargs: dict | None = None,
-    num_transitions: int = 1_000_000,
-    epsilon: float = 0.5,
-    num_envs: int = 1024,
-    frames_per_batch: int = 32_768,
     seed: int = 0,
     device: str | torch.device = "cpu",
     overwrite: bool = False,
     progress: bool = True,
-    extra_files: dict[str, str] | None = None,
-    config: dict | None = None,
+    config: Mapping | None = None,
 ) -> Path:
-    """Collect ``num_transitions`` epsilon-greedy expert transitions into a dataset folder.
+    """Collect ``settings.num_transitions`` epsilon-greedy expert transitions into a dataset folder.
 
-    The env runs ``num_envs`` worlds in one batch under a TorchRL
+    The env runs ``settings.num_envs`` worlds in one batch under a TorchRL
     :class:`~torchrl.collectors.Collector`; each collector batch is encoded compactly
     (see :class:`~torchrl_simmetric.data.nav2d_codec.Nav2DCodec`) and appended to a TorchRL
     replay buffer backed by a :class:`~torchrl.data.LazyMemmapStorage` in the dataset folder.
 
     Args:
         out_dir: the dataset folder to create.
+        settings: what to collect (:class:`CollectionSettings`; its defaults when ``None``).
 
     Keyword Args:
-        env_name: a key of :data:`CODECS` (``"nav2d"``).
-        env_kwargs: env constructor arguments (``grid_size``, ``num_obstacles``, ...).
-        num_transitions: transitions to store (paper: 1,000,000).
-        epsilon: probability of a uniform random action (paper, Nav2D: 0.5).
-        num_envs: worlds stepped at once.
-        frames_per_batch: transitions per collector batch (bounds the memory in flight).
         seed: seeds the env and torch's global RNG (used by the epsilon-greedy module).
         device: where the env runs.
         overwrite: replace an existing dataset at ``out_dir``.
         progress: show a progress bar.
-        extra_files: ``{file name: text}`` written into the folder (e.g. the run config).
-        config: the collection config recorded in ``meta.json`` (defaults to these arguments).
+        config: the run config that asked for the data (a recipe's resolved config), recorded
+            in ``meta.json`` and as ``config.yaml``; the collection settings when ``None``.
 
     Returns:
         The dataset folder.
     """
     out_dir = Path(out_dir)
-    env_kwargs = dict(env_kwargs or {})
-    if isinstance(num_transitions, bool) or not isinstance(num_transitions, int) or num_transitions < 1:
-        raise ValueError(f"num_transitions must be a positive integer, got {num_transitions!r}.")
-    if num_envs < 1 or frames_per_batch < 1:
-        raise ValueError("num_envs and frames_per_batch must be positive.")
-    if out_dir.exists() and not overwrite:
-        raise FileExistsError(
-            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) or choose another out_dir."
-        )
+    s = settings if settings is not None else CollectionSettings()
+    _check_collection(s, out_dir, overwrite)
+    env_name, env_kwargs, num_transitions = s.env_name, dict(s.env_kwargs), s.num_transitions
     codec = _codec(env_name, env_kwargs)
-    num_envs = min(num_envs, num_transitions)
-    steps_per_batch = max(1, frames_per_batch // num_envs)
+    num_envs = min(s.num_envs, num_transitions)
+    steps_per_batch = max(1, s.frames_per_batch // num_envs)
     frames_per_batch = steps_per_batch * num_envs
     torch.manual_seed(seed)
     env = codec.make_env(batch_size=(num_envs,), device=device, seed=seed)
-    policy = make_expert_policy(env, epsilon)
+    policy = make_expert_policy(env, s.epsilon)
     record = {
         "env_name": env_name,
         "num_transitions": num_transitions,
-        "epsilon": float(epsilon),
+        "epsilon": float(s.epsilon),
         "num_envs": num_envs,
         "frames_per_batch": frames_per_batch,
         "seed": seed,
         "goal_masked": True,
     }
-    config = dict(config) if config is not None else record
+    collection = dict(config) if config is not None else record
 
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp_dir = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
@@ -173,7 +177,7 @@ def collect_dataset(
             "format": FORMAT,
             "version": VERSION,
             "env": {"name": env_name, "kwargs": {**env.constructor_kwargs}},
-            "collection": config,
+            "collection": collection,
             "num_transitions": num_transitions,
             "num_episodes": episodes,
             "bytes_on_disk": _folder_bytes(tmp_dir),
@@ -181,8 +185,8 @@ def collect_dataset(
             "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "transition_keys": keys,
         }
-        for name, text in (extra_files or {}).items():
-            (tmp_dir / name).write_text(text)
+        if config is not None:
+            (tmp_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
         atomic_write_json(tmp_dir / META_FILE, meta)
         if out_dir.exists():
             shutil.rmtree(out_dir)
@@ -191,6 +195,19 @@ def collect_dataset(
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
     return out_dir
+
+
+def _check_collection(s: CollectionSettings, out_dir: Path, overwrite: bool) -> None:
+    """The sizes and the target folder (the epsilon and the env name: by the policy and the codec)."""
+    n = s.num_transitions
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"num_transitions must be a positive integer, got {n!r}.")
+    if s.num_envs < 1 or s.frames_per_batch < 1:
+        raise ValueError("num_envs and frames_per_batch must be positive.")
+    if out_dir.exists() and not overwrite:
+        raise FileExistsError(
+            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) or choose another out_dir."
+        )
 
 
 def _collect_into(tmp_dir: Path, env, policy, codec, num_transitions: int, frames_per_batch: int, device, progress):

@@ -48,6 +48,73 @@ def _check_choice(name: str, value, choices) -> None:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}.")
 
 
+def _resolve_actions(num_actions: int | None, action_spec: TensorSpec | None) -> tuple[int, str | None]:
+    """``num_actions`` (given, or read from ``action_spec``) and the spec's action encoding."""
+    action_encoding, spec_actions = spec_encoding(action_spec) if action_spec is not None else (None, None)
+    if num_actions is None:
+        num_actions = spec_actions
+    if num_actions is None:
+        raise ValueError("num_actions is required (or an action_spec that gives it).")
+    if not isinstance(num_actions, int) or num_actions < 1:
+        raise ValueError(f"num_actions must be a positive int, got {num_actions!r}.")
+    if spec_actions is not None and spec_actions != num_actions:
+        raise ValueError(f"num_actions={num_actions} but action_spec has {spec_actions} actions: pass one of them.")
+    return num_actions, action_encoding
+
+
+def _check_sources(encoder: nn.Module, base_encoder: nn.Module | None, base_distance) -> None:
+    """Exactly one source of C, and psi built for phi's observations."""
+    if (base_encoder is None) == (base_distance is None):
+        raise ValueError(
+            "pass exactly one of base_encoder (C = l1 distance of a frozen encoder, the paper) "
+            "or base_distance (a callable returning C for the batch)."
+        )
+    base_shape = getattr(base_encoder, "observation_shape", None)
+    shape = getattr(encoder, "observation_shape", None)
+    if base_shape is not None and shape is not None and tuple(base_shape) != tuple(shape):
+        raise ValueError(
+            f"the base encoder was built for observations of shape {tuple(base_shape)} but the encoder "
+            f"for {tuple(shape)}: train psi on the same env (and image size) as phi."
+        )
+
+
+def _check_numbers(gamma: float, relative_floor: float, partners: Mapping | None, partner_rows: int | None) -> None:
+    if not 0.0 < float(gamma) < 1.0:
+        raise ValueError(f"gamma must lie in (0, 1), got {gamma!r} (the paper uses 0.75).")
+    if not float(relative_floor) > 0:
+        raise ValueError(f"relative_floor must be > 0, got {relative_floor!r}.")
+    for name, weight in dict(partners or {}).items():
+        if not isinstance(name, str) or not name.isidentifier() or not float(weight) >= 0:
+            raise ValueError(f"partners must map names (identifiers) to weights >= 0, got {name!r}: {weight!r}.")
+    if partner_rows is not None and (
+        isinstance(partner_rows, bool) or int(partner_rows) != partner_rows or partner_rows < 1
+    ):
+        raise ValueError(f"partner_rows must be a positive int or None (all samples), got {partner_rows!r}.")
+
+
+def _check_combinations(targets: str, forward_model, transition: str, action_reduction, base_distance, partners: bool):
+    """The options that only go together (each alone is checked by ``_check_choice``)."""
+    if targets == "latent_model" and forward_model is None:
+        raise ValueError("targets='latent_model' needs a forward_model (the latent P of eq. 4).")
+    if targets != "latent_model" and forward_model is not None:
+        raise ValueError(
+            f"targets={targets!r} uses no forward model: pass forward_model=None (only "
+            "targets='latent_model' learns one)."
+        )
+    if transition == "gaussian" and targets != "latent_model":
+        raise ValueError("transition='gaussian' is a property of the latent model: use targets='latent_model'.")
+    if targets == "coupled_walk" and action_reduction != "mean":
+        raise ValueError(
+            "targets='coupled_walk' samples the uniform policy's walks, which is eq. 2 with "
+            "action_reduction='mean' only; use targets='successors' for other reductions."
+        )
+    if base_distance is not None and (targets == "coupled_walk" or partners):
+        raise ValueError(
+            "a base_distance callable gives C for the batch's own pairs only; coupled_walk "
+            "targets and partners need C of other states: pass base_encoder instead."
+        )
+
+
 class FrozenModule(nn.Module):
     """A module called without gradient, whose wrapped module is never trained or saved
     through it: the base encoder psi of :class:`RecursiveMetricLoss`.
@@ -276,7 +343,7 @@ class RecursiveMetricLoss(TransitionLoss):
     encoder_network_params: TensorDictParams
     target_encoder_network_params: TensorDictParams
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 (the constructor of a configurable loss)
         self,
         encoder: nn.Module,
         forward_model: nn.Module | None = None,
@@ -298,29 +365,9 @@ class RecursiveMetricLoss(TransitionLoss):
         save_base_encoder: bool = False,
     ):
         super().__init__()
-        action_encoding, spec_actions = spec_encoding(action_spec) if action_spec is not None else (None, None)
-        if num_actions is None:
-            num_actions = spec_actions
-        if num_actions is None:
-            raise ValueError("num_actions is required (or an action_spec that gives it).")
-        if (base_encoder is None) == (base_distance is None):
-            raise ValueError(
-                "pass exactly one of base_encoder (C = l1 distance of a frozen encoder, the paper) "
-                "or base_distance (a callable returning C for the batch)."
-            )
-        if not 0.0 < float(gamma) < 1.0:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma!r} (the paper uses 0.75).")
-        base_shape = getattr(base_encoder, "observation_shape", None)
-        shape = getattr(encoder, "observation_shape", None)
-        if base_shape is not None and shape is not None and tuple(base_shape) != tuple(shape):
-            raise ValueError(
-                f"the base encoder was built for observations of shape {tuple(base_shape)} but the encoder "
-                f"for {tuple(shape)}: train psi on the same env (and image size) as phi."
-            )
-        if not isinstance(num_actions, int) or num_actions < 1:
-            raise ValueError(f"num_actions must be a positive int, got {num_actions!r}.")
-        if spec_actions is not None and spec_actions != num_actions:
-            raise ValueError(f"num_actions={num_actions} but action_spec has {spec_actions} actions: pass one of them.")
+        num_actions, action_encoding = _resolve_actions(num_actions, action_spec)
+        _check_sources(encoder, base_encoder, base_distance)
+        _check_numbers(gamma, relative_floor, partners, partner_rows)
         _check_choice("targets", targets, TARGETS)
         if not callable(action_reduction):
             _check_choice("action_reduction", action_reduction, _REDUCTIONS + ("a callable",))
@@ -328,35 +375,8 @@ class RecursiveMetricLoss(TransitionLoss):
         _check_choice("distance_loss", distance_loss, _DISTANCE_LOSSES)
         _check_choice("transition", transition, _TRANSITIONS)
         _check_choice("base_scale", base_scale, _BASE_SCALES)
-        if not float(relative_floor) > 0:
-            raise ValueError(f"relative_floor must be > 0, got {relative_floor!r}.")
+        _check_combinations(targets, forward_model, transition, action_reduction, base_distance, bool(partners))
         partners = dict(partners or {})
-        for name, weight in partners.items():
-            if not isinstance(name, str) or not name.isidentifier() or not float(weight) >= 0:
-                raise ValueError(f"partners must map names (identifiers) to weights >= 0, got {name!r}: {weight!r}.")
-        if partner_rows is not None and (
-            isinstance(partner_rows, bool) or int(partner_rows) != partner_rows or partner_rows < 1
-        ):
-            raise ValueError(f"partner_rows must be a positive int or None (all samples), got {partner_rows!r}.")
-        if targets == "latent_model" and forward_model is None:
-            raise ValueError("targets='latent_model' needs a forward_model (the latent P of eq. 4).")
-        if targets != "latent_model" and forward_model is not None:
-            raise ValueError(
-                f"targets={targets!r} uses no forward model: pass forward_model=None (only "
-                "targets='latent_model' learns one)."
-            )
-        if transition == "gaussian" and targets != "latent_model":
-            raise ValueError("transition='gaussian' is a property of the latent model: use targets='latent_model'.")
-        if targets == "coupled_walk" and action_reduction != "mean":
-            raise ValueError(
-                "targets='coupled_walk' samples the uniform policy's walks, which is eq. 2 with "
-                "action_reduction='mean' only; use targets='successors' for other reductions."
-            )
-        if base_distance is not None and (targets == "coupled_walk" or partners):
-            raise ValueError(
-                "a base_distance callable gives C for the batch's own pairs only; coupled_walk "
-                "targets and partners need C of other states: pass base_encoder instead."
-            )
         self.convert_to_functional(encoder, "encoder_network", create_target_params=True)
         self.forward_model = forward_model
         # psi is used, never changed: no requires_grad_ / eval on the caller's module, and

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import OmegaConf
 from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.record.loggers import get_logger
@@ -76,17 +75,11 @@ def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device) ->
     if not (path / "meta.json").exists():
         collect_dataset(
             path,
-            env_name=data.env_name,
-            env_kwargs=data.env_kwargs,
-            num_transitions=int(data.num_transitions),
-            epsilon=float(data.epsilon),
-            num_envs=int(data.num_envs),
-            frames_per_batch=int(data.frames_per_batch),
+            data,
             seed=int(settings.seed),
             device=device,
             overwrite=True,
             progress=bool(settings.progress),
-            extra_files=None if settings.config is None else {"config.yaml": OmegaConf.to_yaml(settings.config)},
             config=settings.config,
         )
     return path

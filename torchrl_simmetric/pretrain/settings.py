@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from torchrl_simmetric.data.dataset import CollectionSettings
+
 __all__ = ["PHI_INITS", "DataSettings", "MultiStepSettings", "PretrainSettings", "SingleStepSettings"]
 
 #: multi_step.init: how phi starts (see configs/pretrain.yaml).
@@ -21,23 +23,17 @@ def _check_budget(name: str, steps: int, lr: float) -> None:
 
 
 @dataclass(kw_only=True)
-class DataSettings:
+class DataSettings(CollectionSettings):
     """The transitions both stages train on: a dataset folder, or one collected into the run
-    folder first (with the names of ``recipes/collect.py``; the run's ``seed``, ``device`` and
-    ``progress`` are used for it too).
+    folder first with the collection settings inherited from
+    :class:`~torchrl_simmetric.data.CollectionSettings` (the names of ``recipes/collect.py``;
+    the run's ``seed``, ``device`` and ``progress`` are used for it too).
 
     The env's name is checked against the dataset's, and the collection settings by
     :func:`~torchrl_simmetric.data.collect_dataset`.
     """
 
-    env_name: str = "nav2d"  # a key of data.dataset.CODECS: nav2d | point_mass
-    env_kwargs: dict = field(default_factory=dict)  # the env's constructor arguments (configs/env/<env>.yaml)
     dataset: str | None = None  # a folder from recipes/collect.py; None: collect one into out_dir/dataset
-    # Used only when collecting:
-    num_transitions: int = 1_000_000  # paper: 1,000,000 interactions
-    epsilon: float = 0.5  # the env's dataset_epsilon (paper A.1: 0.5 Nav2D, 0.2 point mass)
-    num_envs: int = 1024  # worlds stepped at once by the batched env
-    frames_per_batch: int = 32_768  # transitions per collector batch (memory in flight)
 
 
 @dataclass(kw_only=True)

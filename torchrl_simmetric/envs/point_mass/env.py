@@ -3,6 +3,7 @@ camera, as a batched TorchRL environment."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import mujoco
@@ -105,7 +106,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
     #: ``frame_skip`` is physics sub-steps inside one step, not TorchRL's repeat-the-step wrapper.
     _has_frame_skip = True
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 (the constructor of a configurable env)
         self,
         grid_size: int = 10,
         num_obstacles: int = 10,
@@ -445,9 +446,7 @@ class EgocentricPointMassEnv(StatefulBatchedEnv):
             reached=self._reached,
             planes=self._planes,
             grid_size=self.grid_size,
-            damping=self.physics["damping"],
-            mass=self.physics["mass"],
-            gear=self.physics["gear"],
-            step_seconds=self.step_seconds,
+            top_speed=self.physics["gear"] / self.physics["damping"],
+            velocity_decay=math.exp(-self.physics["damping"] / self.physics["mass"] * self.step_seconds),
         )
         return action.reshape(shape).to(self.device)

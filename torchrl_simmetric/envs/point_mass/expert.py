@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from torchrl_simmetric.envs.grid import ACTION_DELTAS, distance_at
@@ -20,10 +19,8 @@ def expert_action(
     reached: torch.Tensor,
     planes: torch.Tensor,
     grid_size: int,
-    damping: float,
-    mass: float,
-    gear: float,
-    step_seconds: float,
+    top_speed: float,
+    velocity_decay: float,
 ) -> torch.Tensor:
     """The action that best follows a shortest cell path to the goal, for every arena.
 
@@ -33,8 +30,7 @@ def expert_action(
     goal's cell. The controller wants a velocity of top speed ``gear / damping`` towards the
     target (slowing down within a cell of the goal) and picks, among the 8 accelerations
     (:data:`~torchrl_simmetric.envs.point_mass.POINT_MASS_ACTIONS`), the one whose velocity
-    after one step of ``step_seconds``, predicted with the damped point-mass dynamics, is
-    closest to it.
+    after one env step, predicted with the damped point-mass dynamics, is closest to it.
 
     Args:
         position, velocity: float ``[N, 2]`` (row, col): the agents' positions (cells) and
@@ -45,7 +41,9 @@ def expert_action(
         goal_cell: int64 ``[N, 2]`` the goals' cells.
         reached, planes: the BFS distance fields to the goals, as bitboards.
         grid_size: cells per side of the arenas.
-        damping, mass, gear, step_seconds: the physics of the env.
+        top_speed: ``gear / damping``, the terminal speed of an axis action (cells per second).
+        velocity_decay: ``exp(-damping / mass * step_seconds)``: under damping, the share of
+            the gap to the action's terminal velocity left after one env step.
 
     Returns:
         int64 ``[N]``.
@@ -62,15 +60,14 @@ def expert_action(
     at_goal_cell = (cell == goal_cell).all(-1, keepdim=True)
     target = torch.where(at_goal_cell, goal, target)
 
-    top = gear / damping
+    top = top_speed
     offset = target - position
     gap = offset.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     to_goal = (goal - position).norm(dim=-1, keepdim=True)
     speed = top * torch.clamp(to_goal / 1.0, max=1.0).clamp_min(0.3)
     wanted = offset / gap * speed  # [N, 2]
     # Under damping the velocity relaxes exponentially towards the action's terminal velocity.
-    decay = float(np.exp(-damping / mass * step_seconds))
     terminal = torch.tensor(POINT_MASS_ACTIONS, dtype=torch.float32) * top  # [8, 2]
-    predicted = terminal + (velocity.unsqueeze(1) - terminal) * decay  # [N, 8, 2]
+    predicted = terminal + (velocity.unsqueeze(1) - terminal) * velocity_decay  # [N, 8, 2]
     error = (predicted - wanted.unsqueeze(1)).norm(dim=-1)
     return error.argmin(-1)
