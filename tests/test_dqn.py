@@ -28,6 +28,28 @@ def test_rescale_latent_scales_the_output_exactly_and_to_unit_spread():
     torch.testing.assert_close(d_after, factor * d_before, rtol=1e-4, atol=1e-4)
 
 
+def test_data_init_makes_the_fresh_q_encoder_vary_on_unseen_states():
+    # encoder.data_init=true (init=none): init_from_data_ on 256 reset states of the run's env;
+    # measured here on 256 other worlds, against the same encoder without it.
+    from torchrl_simmetric.dqn.run import DQNRun, make_encoder
+
+    group = dict(latent_dim=32, hidden_channels=[16, 16, 16, 32, 32], kernel_sizes=[1, 1, 1, 3, 3, 3])
+    group["pool_after"] = [1, 1, 1, 2, 2, 1]
+    settings = DQNSettings(
+        env_kwargs=dict(grid_size=10, num_obstacles=5, min_goal_dist=5, max_steps=30), total_steps=1, seed=4
+    )
+    unseen = Nav2DEnv(**settings.env_kwargs, batch_size=(256,), seed=99).reset()["observation"]
+    spreads = {}
+    for data_init in (False, True):
+        torch.manual_seed(0)
+        encoder, _ = make_encoder(settings, DQNRun(init="none", encoder={**group, "data_init": data_init}))
+        with torch.no_grad():
+            spreads[data_init] = encoder(unseen).std(0)
+    assert (spreads[True] > 0).all()
+    assert 0.5 < float(spreads[True].median()) < 2.0
+    assert float(spreads[True].median()) > 3 * float(spreads[False].median())
+
+
 def test_greedy_success_rate_against_hand_computed_outcomes():
     env = Nav2DEnv(**EMPTY_8x8, batch_size=(64,))
     assert greedy_success_rate(lambda td: td.set("action", env.expert_action(td)), env, seed=3) == 1.0

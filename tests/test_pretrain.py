@@ -259,3 +259,17 @@ def test_forward_model_reset_hook(dataset, tmp_path):
     assert all(torch.equal(a, p) for a, p in zip(before, model.parameters())) and opt.state
     hook(3)
     assert not any(torch.equal(a, p) for a, p in zip(before, model.parameters())) and not opt.state
+
+
+def test_data_init_of_psi_is_run_and_recorded(tmp_path, dataset):
+    """encoder.data_init=true: the fresh psi gets init_from_data_ on dataset states before its
+    stage (the report in the summary), and a run without it is left alone."""
+    base = [f"dataset={dataset}", "single_step.steps=1", "multi_step.steps=1", "analysis.enabled=false"]
+    with_init = run_pretraining_from_config(config(*base, "encoder.data_init=true", f"out_dir={tmp_path / 'a'}"))
+    without = run_pretraining_from_config(config(*base, f"out_dir={tmp_path / 'b'}"))
+    report = with_init["single_step"]["data_init"]
+    assert report["constant"] == 0 and 0 < report["scale"][0] <= report["scale"][1]
+    assert "data_init" not in without["single_step"]
+    a = load_encoder(tmp_path / "a", "single_step").state_dict()
+    b = load_encoder(tmp_path / "b", "single_step").state_dict()
+    assert not all(torch.equal(a[k], b[k]) for k in a)

@@ -14,7 +14,7 @@ from torchrl.record.loggers import get_logger
 from torchrl_simmetric.dqn.loop import make_dqn, make_env, train_loop
 from torchrl_simmetric.dqn.model import rescale_latent
 from torchrl_simmetric.dqn.settings import DQNSettings
-from torchrl_simmetric.modules.io import ENCODER_KINDS, build_encoder, load_encoder
+from torchrl_simmetric.modules.io import DATA_INIT_STATES, ENCODER_KINDS, build_encoder, data_init_, load_encoder
 from torchrl_simmetric.training import resolve_autocast
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
 
@@ -22,6 +22,8 @@ __all__ = ["DQNRun", "make_encoder", "run_dqn_her"]
 
 #: The worlds ``latent_scale=unit`` measures the latents on are seeded ``seed + this``.
 LATENT_SCALE_SEED_OFFSET = 20_000
+#: ... and those a fresh encoder's ``encoder.data_init`` sees, ``seed + this``.
+DATA_INIT_SEED_OFFSET = 30_000
 
 
 @dataclass(kw_only=True)
@@ -57,6 +59,12 @@ def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float |
     observation_shape = tuple(make_env(settings, seed=0).observation_spec["observation"].shape[-3:])
     if run.init == "none":
         encoder = build_encoder(observation_shape, run.encoder)
+        seed = int(settings.seed) + DATA_INIT_SEED_OFFSET
+        data_init_(
+            encoder,
+            run.encoder,
+            lambda: make_env(settings, seed=seed, num_envs=DATA_INIT_STATES).reset()["observation"],
+        )
     else:
         encoder = load_encoder(run.encoder_path, run.init)
         if tuple(encoder.observation_shape) != observation_shape:

@@ -4,7 +4,7 @@ trained one with what rebuilds it, load it back; and how much a representation v
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import torch
@@ -14,7 +14,16 @@ from torchrl_simmetric.modules.encoder import CoordConvEncoder
 from torchrl_simmetric.modules.mlp_encoder import MLPEncoder
 from torchrl_simmetric.utils import atomic_save
 
-__all__ = ["ENCODER_FORMAT", "ENCODER_KINDS", "build_encoder", "latent_spread", "load_encoder", "save_encoder"]
+__all__ = [
+    "DATA_INIT_STATES",
+    "ENCODER_FORMAT",
+    "ENCODER_KINDS",
+    "build_encoder",
+    "data_init_",
+    "latent_spread",
+    "load_encoder",
+    "save_encoder",
+]
 
 #: The two encoders a pretraining run trains: psi (inverse dynamics) and phi (the metric).
 ENCODER_KINDS = ("single_step", "multi_step")
@@ -84,6 +93,23 @@ def build_encoder(observation_shape, cfg: Mapping, *, init: str | None = None) -
         coordinates=str(cfg.get("coordinates", "absolute")),
         init=init or str(cfg.get("init", "kaiming")),
     )
+
+
+#: How many states ``encoder.data_init: true`` measures a fresh encoder's latents on.
+DATA_INIT_STATES = 256
+
+
+def data_init_(encoder: nn.Module, cfg: Mapping, observations: Callable[[], torch.Tensor]) -> dict | None:
+    """With ``data_init: true`` in the ``encoder`` config group, make the fresh ``encoder``
+    healthy on the states it will see (:meth:`CoordConvEncoder.init_from_data_` on
+    ``observations()``, ~:data:`DATA_INIT_STATES` of them, drawn only then); returns its report,
+    or ``None`` when the group does not ask for it (the default: the encoder keeps ``init``)."""
+    if not cfg.get("data_init", False):
+        return None
+    if not hasattr(encoder, "init_from_data_"):
+        raise TypeError(f"encoder.data_init=true needs a CoordConvEncoder, got {type(encoder).__name__}.")
+    info = encoder.init_from_data_(observations())
+    return {"redrawn": len(info["redrawn"]), "constant": len(info["constant"]), "scale": list(info["scale"])}
 
 
 @torch.no_grad()

@@ -16,7 +16,7 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
-from torchrl_simmetric.modules.io import build_encoder, load_encoder, save_encoder
+from torchrl_simmetric.modules.io import DATA_INIT_STATES, build_encoder, data_init_, load_encoder, save_encoder
 from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_to_mean_distance
 from torchrl_simmetric.pretrain.settings import PretrainSettings
 from torchrl_simmetric.pretrain.stages import check_multi_step, multi_step_data, multi_step_stage, single_step_stage
@@ -130,10 +130,18 @@ def _single_step(settings: PretrainSettings, run: _Run) -> tuple[nn.Module, dict
     if settings.resume and psi_path.exists():
         psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
         return psi, json.loads((run.dir / "single_step_summary.json").read_text())
+    states = -(-DATA_INIT_STATES // int(settings.batch_size))  # batches from the dataset, when asked
+    data_init = data_init_(psi, settings.encoder, lambda: _observations(run.rb, states, run.device))
     record = run.train(single_step_stage(ss, psi, run.num_actions, run.rb.sample))
+    if data_init is not None:
+        record = {**record, "data_init": data_init}
     save_encoder(psi, psi_path, kind="single_step", env=run.env)
     atomic_write_json(run.dir / "single_step_summary.json", record)
     return psi, record
+
+
+def _observations(rb: TensorDictReplayBuffer, batches: int, device: torch.device) -> torch.Tensor:
+    return torch.cat([rb.sample()["observation"] for _ in range(batches)]).to(device)
 
 
 def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run) -> dict:
