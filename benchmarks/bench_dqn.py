@@ -25,7 +25,7 @@ from omegaconf import OmegaConf
 from torchrl_simmetric.config import env_kwargs
 from torchrl_simmetric.dqn import DQNSettings, Stopwatch, train_dqn_her
 from torchrl_simmetric.modules import CoordConvEncoder
-from torchrl_simmetric.training import resolve_autocast
+from torchrl_simmetric.precision import resolve_autocast
 
 PARTS = ("collect", "buffer_write", "sample", "loss", "backward", "optimizer", "target_update", "bookkeeping")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

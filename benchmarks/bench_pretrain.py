@@ -3,7 +3,7 @@ the same networks, fp32 and bf16 autocast side by side in one run.
 
     python benchmarks/bench_pretrain.py [--steps 10] [--env nav2d|point_mass] [--transitions 20000]
 
-"library" is ``torchrl_simmetric.training.train_stage`` running the recipe's stage (built by
+"library" is ``torchrl_simmetric.pretrain.loop.train_stage`` running the recipe's stage (built by
 ``single_step_stage`` / ``multi_step_stage`` from ``configs/pretrain.yaml``): sampling and
 decoding a batch of 128 from the memory-mapped dataset on disk, the TorchRL loss module,
 backward, Adam, the target update (multi-step), the device-side loss bookkeeping and one log
@@ -29,8 +29,9 @@ from hydra import compose, initialize_config_dir
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
+from torchrl_simmetric.precision import autocast_context, resolve_autocast
 from torchrl_simmetric.pretrain import build_encoder, multi_step_stage, single_step_stage
-from torchrl_simmetric.training import autocast_context, resolve_autocast, train_stage
+from torchrl_simmetric.pretrain.loop import train_stage
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

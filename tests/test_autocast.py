@@ -5,7 +5,7 @@ import torch
 
 from torchrl_simmetric.dqn import QNetwork
 from torchrl_simmetric.modules import CoordConvEncoder
-from torchrl_simmetric.training import autocast_context, resolve_autocast
+from torchrl_simmetric.precision import autocast_context, resolve_autocast
 
 CPU = torch.device("cpu")
 

@@ -10,13 +10,14 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_simmetric"
 LAYERS = {
     "utils": 0,
     "checkpoint": 0,
+    "precision": 0,
     "envs": 1,
     "gym": 2,
     "data": 2,
     "modules": 3,
     "objectives": 3,
     "config": 4,
-    "training": 4,
+    "training": 4,  # the former path of pretrain.loop and precision, re-exported
     "pretrain": 4,
     "dqn": 4,
     "analysis": 5,

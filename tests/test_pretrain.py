@@ -170,7 +170,7 @@ class _Quadratic(torch.nn.Module):
 def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_checkpoint(tmp_path):
     from tensordict import TensorDict
 
-    from torchrl_simmetric.training import Stage, train_stage
+    from torchrl_simmetric.pretrain.loop import Stage, train_stage
 
     calls = []
 

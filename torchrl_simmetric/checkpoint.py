@@ -1,6 +1,6 @@
 """Checkpoints that resume where a run stopped: a training loop's state plus the torch, CUDA,
 numpy and python RNG states, written atomically. Shared by
-:func:`~torchrl_simmetric.training.train_stage` and :func:`~torchrl_simmetric.dqn.train_dqn_her`."""
+:func:`~torchrl_simmetric.pretrain.loop.train_stage` and :func:`~torchrl_simmetric.dqn.train_dqn_her`."""
 
 from __future__ import annotations
 

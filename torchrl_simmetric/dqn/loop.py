@@ -336,7 +336,7 @@ def train_dqn_her(
             bit-identical replay.
 
     ``settings.autocast`` is the Q-network's encoder precision: "auto" (bf16 where the device
-    runs it natively, float32 elsewhere: :func:`~torchrl_simmetric.training.resolve_autocast`),
+    runs it natively, float32 elsewhere: :func:`~torchrl_simmetric.precision.resolve_autocast`),
     "bf16", or "none" / None (float32).
 
     A clock's ``timings`` get seconds per part of the loop: ``collect`` (env steps + acting),

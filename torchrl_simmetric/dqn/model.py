@@ -11,7 +11,7 @@ from torchrl.modules import QValueActor
 
 from torchrl_simmetric.modules import mlp
 from torchrl_simmetric.modules.io import latent_spread
-from torchrl_simmetric.training import autocast_context, resolve_autocast
+from torchrl_simmetric.precision import autocast_context, resolve_autocast
 
 __all__ = ["QNetwork", "make_q_actor", "rescale_latent"]
 
@@ -27,7 +27,7 @@ class QNetwork(nn.Module):
     ``autocast="bf16"`` runs the encoder (nearly all of the compute) under bf16 autocast; the
     head stays in float32 so that close action values are still told apart. ``"auto"``
     chooses bf16 or float32 for the device of the observations
-    (:func:`~torchrl_simmetric.training.resolve_autocast`, once per device type).
+    (:func:`~torchrl_simmetric.precision.resolve_autocast`, once per device type).
     """
 
     def __init__(

@@ -15,7 +15,7 @@ from torchrl_simmetric.dqn.loop import make_dqn, make_env, train_loop
 from torchrl_simmetric.dqn.model import rescale_latent
 from torchrl_simmetric.dqn.settings import DQNSettings
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, ENCODER_KINDS, build_encoder, data_init_, load_encoder
-from torchrl_simmetric.training import resolve_autocast
+from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
 
 __all__ = ["DQNRun", "make_encoder", "run_dqn_her"]

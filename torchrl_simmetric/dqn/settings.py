@@ -47,5 +47,5 @@ class DQNSettings:
     seed: int = 0
     device: str | torch.device = "cpu"
     # The encoder's precision (the Q head stays fp32): "auto" (bf16 where the device runs it
-    # natively, fp32 elsewhere: training.resolve_autocast), "bf16", "fp16", or "none" / None.
+    # natively, fp32 elsewhere: precision.resolve_autocast), "bf16", "fp16", or "none" / None.
     autocast: str | None = None

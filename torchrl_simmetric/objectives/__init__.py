@@ -17,7 +17,7 @@ eq. 3 (L_theta)               ``RecursiveMetricLoss.forward``: ``loss_metric`` (
 eq. 4 (d_hat)                 ``RecursiveMetricLoss._target`` / ``target_distance`` (``targets=`` picks W)
 P_hat, its MSE loss           ``modules.ForwardModel``; ``loss_forward`` (on target latents only)
 eq. 5 (L_mu, inverse dyn.)    ``InverseDynamicsLoss`` with ``modules.InverseDynamicsHead`` (ID)
-Algorithm 1                   ``training.train_stage`` running ``pretrain.multi_step_stage``
+Algorithm 1                   ``pretrain.loop.train_stage`` running ``pretrain.multi_step_stage``
                               (steps numbered in ``train_stage``'s docstring)
 target theta_bar, tau         ``FusedSoftUpdate`` (TorchRL ``SoftUpdate`` semantics), ``multi_step.tau``
 app. A.2 settings             ``configs/pretrain.yaml`` (``# paper:`` comments): gamma 0.75, batch 128,

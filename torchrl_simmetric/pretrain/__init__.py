@@ -4,7 +4,8 @@ appendix A.2), and loading the trained encoders back.
 | module | holds |
 |---|---|
 | ``settings`` | :class:`PretrainSettings` and its groups: data, single step, multi step |
-| ``stages`` | the two :class:`~torchrl_simmetric.training.Stage` builders, :func:`check_multi_step` |
+| ``stages`` | the two :class:`~torchrl_simmetric.pretrain.loop.Stage` builders, :func:`check_multi_step` |
+| ``loop`` | :func:`~torchrl_simmetric.pretrain.loop.train_stage`: the resumable loop both stages run (Algorithm 1) |
 | ``init`` | how phi starts (``multi_step.init``): :func:`init_from_base`, :func:`scale_to_mean_distance` |
 | ``run`` | :func:`run_pretraining`: ``recipes/pretrain.py`` less its config (``config.py``) and analysis |
 """

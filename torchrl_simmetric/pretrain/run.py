@@ -17,10 +17,11 @@ from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, build_encoder, data_init_, load_encoder, save_encoder
+from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_to_mean_distance
+from torchrl_simmetric.pretrain.loop import Stage, train_stage
 from torchrl_simmetric.pretrain.settings import PretrainSettings
 from torchrl_simmetric.pretrain.stages import check_multi_step, multi_step_data, multi_step_stage, single_step_stage
-from torchrl_simmetric.training import Stage, resolve_autocast, train_stage
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = ["run_pretraining"]

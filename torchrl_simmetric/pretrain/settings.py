@@ -114,7 +114,7 @@ class MultiStepSettings:
 class PretrainSettings:
     """What :func:`~torchrl_simmetric.pretrain.run_pretraining` trains with (paper Sec. 4,
     appendix A.2): the data, the encoders' architecture, both stages, and the run's own
-    settings. ``autocast`` is checked by :func:`~torchrl_simmetric.training.resolve_autocast`,
+    settings. ``autocast`` is checked by :func:`~torchrl_simmetric.precision.resolve_autocast`,
     ``logger`` when the logger is made.
 
     Examples:

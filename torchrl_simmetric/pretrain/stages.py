@@ -1,5 +1,5 @@
 """The two training stages of pretraining (paper Sec. 4), each a
-:class:`~torchrl_simmetric.training.Stage` for :func:`~torchrl_simmetric.training.train_stage`."""
+:class:`~torchrl_simmetric.pretrain.loop.Stage` for :func:`~torchrl_simmetric.pretrain.loop.train_stage`."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from torch import nn
 
 from torchrl_simmetric.modules import ForwardModel, GaussianForwardModel, InverseDynamicsHead
 from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
+from torchrl_simmetric.pretrain.loop import Stage
 from torchrl_simmetric.pretrain.settings import MultiStepSettings, SingleStepSettings
-from torchrl_simmetric.training import Stage
 
 __all__ = ["check_multi_step", "multi_step_data", "multi_step_stage", "single_step_stage"]
 
