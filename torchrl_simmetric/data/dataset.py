@@ -165,6 +165,8 @@ def collect_dataset(
         "goal_masked": True,
     }
     collection = dict(config) if config is not None else record
+    # Serialised before collecting, so that a config YAML cannot hold fails before the work.
+    config_yaml = None if config is None else yaml.safe_dump(dict(config), sort_keys=False)
 
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp_dir = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
@@ -185,8 +187,8 @@ def collect_dataset(
             "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "transition_keys": keys,
         }
-        if config is not None:
-            (tmp_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+        if config_yaml is not None:
+            (tmp_dir / "config.yaml").write_text(config_yaml)
         atomic_write_json(tmp_dir / META_FILE, meta)
         if out_dir.exists():
             shutil.rmtree(out_dir)
