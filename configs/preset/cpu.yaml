@@ -1,6 +1,6 @@
 # @package _global_
-# A reduced problem for a 2-core CPU: `python recipes/reproduce.py preset=cpu` runs in about
-# an hour here (see README.md for the measured time). A 10x10 Nav2D with 5 obstacles for every
+# A reduced problem for a 2-core CPU: `python recipes/reproduce.py preset=cpu` runs in 1-2 hours
+# (see README.md for the measured time). A 10x10 Nav2D with 5 obstacles for every
 # stage; the encoders keep the default pretraining budget; each DQN run gets 10,000 env steps,
 # so epsilon anneals over its first 4,000 (the paper: 10,000 of >= 100,000).
 env:
