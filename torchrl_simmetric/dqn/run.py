@@ -8,6 +8,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
 from torch import nn
 from torchrl.record.loggers import get_logger
 
@@ -53,18 +54,18 @@ def _check(run: DQNRun) -> None:
         raise ValueError(f"latent_scale must be none or unit, got {run.latent_scale!r}.")
 
 
+def _reset_states(settings: DQNSettings, seed_offset: int, num: int) -> torch.Tensor:
+    """The observations of ``num`` fresh worlds of the run's env, seeded ``seed + seed_offset``."""
+    return make_env(settings, seed=int(settings.seed) + seed_offset, num_envs=num).reset()["observation"]
+
+
 def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float | None]:
     """The Q-network's encoder for ``settings``' env, built or loaded as ``run`` says, and the
     factor ``latent_scale=unit`` scaled it by (None: not scaled)."""
     observation_shape = tuple(make_env(settings, seed=0).observation_spec["observation"].shape[-3:])
     if run.init == "none":
         encoder = build_encoder(observation_shape, run.encoder)
-        seed = int(settings.seed) + DATA_INIT_SEED_OFFSET
-        data_init_(
-            encoder,
-            run.encoder,
-            lambda: make_env(settings, seed=seed, num_envs=DATA_INIT_STATES).reset()["observation"],
-        )
+        data_init_(encoder, run.encoder, lambda: _reset_states(settings, DATA_INIT_SEED_OFFSET, DATA_INIT_STATES))
     else:
         encoder = load_encoder(run.encoder_path, run.init)
         if tuple(encoder.observation_shape) != observation_shape:
@@ -76,8 +77,7 @@ def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float |
         encoder.train()
     latent_factor = None
     if run.latent_scale == "unit":
-        worlds = make_env(settings, seed=int(settings.seed) + LATENT_SCALE_SEED_OFFSET, num_envs=256)
-        latent_factor = rescale_latent(encoder, worlds.reset()["observation"])
+        latent_factor = rescale_latent(encoder, _reset_states(settings, LATENT_SCALE_SEED_OFFSET, 256))
     if not run.finetune:
         encoder.requires_grad_(False)
     return encoder, latent_factor

@@ -60,14 +60,13 @@ def expert_action(
     at_goal_cell = (cell == goal_cell).all(-1, keepdim=True)
     target = torch.where(at_goal_cell, goal, target)
 
-    top = top_speed
     offset = target - position
     gap = offset.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     to_goal = (goal - position).norm(dim=-1, keepdim=True)
-    speed = top * torch.clamp(to_goal / 1.0, max=1.0).clamp_min(0.3)
+    speed = top_speed * torch.clamp(to_goal / 1.0, max=1.0).clamp_min(0.3)
     wanted = offset / gap * speed  # [N, 2]
     # Under damping the velocity relaxes exponentially towards the action's terminal velocity.
-    terminal = torch.tensor(POINT_MASS_ACTIONS, dtype=torch.float32) * top  # [8, 2]
+    terminal = torch.tensor(POINT_MASS_ACTIONS, dtype=torch.float32) * top_speed  # [8, 2]
     predicted = terminal + (velocity.unsqueeze(1) - terminal) * velocity_decay  # [N, 8, 2]
     error = (predicted - wanted.unsqueeze(1)).norm(dim=-1)
     return error.argmin(-1)
