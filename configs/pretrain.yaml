@@ -66,6 +66,8 @@ analysis:
   exact_states: 4           # Nav2D: the yardstick of phi's fidelity to the exact metric of eq. 2 (0: skip),
   exact_cells_per_distance: 2  # in this many states, cells per L1 distance 1-8; ~15-40 s a state on
                             # 20 x 20 and ~2-4 s on 10 x 10 (2-core CPU): it encodes H*W states per cell
+  yardstick_every: 100      # Nav2D: the same yardstick every this many phi steps, against one exact solve
+                            # (yardstick_steps.json / .png; 0: off); each costs a few hundred encodes
 seed: 0
 device: cpu
 out_dir: outputs/pretrain/${env.name}_${now:%Y-%m-%d_%H-%M-%S}

@@ -14,7 +14,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from torchrl_simmetric.analysis.report import analyse_run
+from torchrl_simmetric.analysis.probe import yardstick_hooks
+from torchrl_simmetric.analysis.report import analyse_run, analysis_options
 from torchrl_simmetric.config import run_pretraining_from_config
 from torchrl_simmetric.utils import atomic_write_json
 
@@ -25,7 +26,10 @@ def pretrain_and_analyse(cfg: DictConfig) -> dict:
     started = time.perf_counter()
     # 1. data (a dataset folder, or one collected first), 2. psi by inverse dynamics,
     # 3. phi by the recursive metric on frozen psi: torchrl_simmetric.pretrain.run_pretraining.
-    summary = run_pretraining_from_config(cfg, write_summary=not cfg.analysis.enabled)
+    # With analysis.yardstick_every, phi is measured against the exact metric as it trains.
+    every = int(cfg.analysis.get("yardstick_every") or 0) if cfg.analysis.enabled else 0
+    hooks = yardstick_hooks(every, analysis_options(cfg.analysis)) if every > 0 else None
+    summary = run_pretraining_from_config(cfg, write_summary=not cfg.analysis.enabled, phi_hooks=hooks)
     if not cfg.analysis.enabled:
         return summary
     # 4. Attention maps, the corridor and the yardstick (paper Sec. 5.4), into the run folder.

@@ -54,6 +54,7 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
             "num_envs=32",
             "single_step.steps=10",
             "multi_step.steps=10",
+            "analysis.yardstick_every=4",
             *TINY,
         ],
         capture_output=True,
@@ -74,9 +75,16 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
         "analysis.json",
         "dataset/meta.json",
         "logs/pretrain/scalars/multi_step/loss_metric.csv",
+        "yardstick_steps.json",
+        "yardstick_steps.png",
     ):
         assert (out / name).exists(), name
     summary = json.loads((out / "summary.json").read_text())
+    # The yardstick against phi's steps: every 4 steps and the last; its last entry is the
+    # run's final yardstick (the same states, cells and phi).
+    steps = summary["analysis"]["yardstick_steps"]["steps"]
+    assert list(steps) == ["0", "4", "8", "10"]
+    assert steps["10"]["ratio"] == summary["analysis"]["yardstick"]["ratio"]
     assert summary["single_step"]["steps"] == 10 and summary["multi_step"]["steps"] == 10
     assert summary["autocast"]["requested"] == "auto" and summary["autocast"]["used"] in ("bf16", "none")
     assert "attention_by_distance" in summary["analysis"] and "corridor" in summary["analysis"]

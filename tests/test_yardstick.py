@@ -155,3 +155,65 @@ def test_yardstick_report_carries_both_corridor_ratios():
     )
     assert record["corridor"]["phi"] == 0.25 and record["corridor"]["exact"] > 0
     assert record["corridor"]["exact_detail"]["num_states"] == 1 and len(record["ratio"]) == 3
+
+
+class Swappable(nn.Module):
+    """An encoder whose weights a test replaces between probe steps, as training would."""
+
+    def __init__(self, encoder):
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, observation):
+        return self.encoder(observation)
+
+
+def test_yardstick_probe_measures_on_schedule_against_one_reference_and_resumes(tmp_path):
+    from torchrl_simmetric.analysis.probe import HISTORY_FILE, YardstickProbe, yardstick_states
+
+    size = 8
+    psi = small_encoder(size, 0)
+    phi = Swappable(small_encoder(size, 1))
+    env = {"grid_size": size, "num_obstacles": 4, "min_goal_dist": 4, "max_steps": 30}
+    opts = {
+        "exact_states": 2,
+        "exact_cells_per_distance": 2,
+        "max_distance": 6,
+        "seed": 5,
+        "gamma": 0.75,
+        "action_reduction": "mean",
+    }
+    path = tmp_path / HISTORY_FILE
+    probe = YardstickProbe(psi, phi, env, path, every=3, total_steps=7, options=opts)
+    assert list(json.loads(path.read_text())["steps"]) == ["0"]  # the untrained phi, at once
+    obstacles, agent, goal = yardstick_states(env, 2, 5)
+
+    def expected():  # the whole yardstick, solved afresh for phi as it is now
+        raw = fidelity_yardstick(psi, phi, obstacles, agent, goal, max_distance=6, cells_per_distance=2, seed=5)
+        return summarise_yardstick(raw["exact_rel"], raw["phi_rel"])
+
+    wanted = {"0": expected()}
+    for step in range(1, 8):
+        if step in (3, 7):  # "training" changes phi
+            phi.encoder = small_encoder(size, 10 + step)
+        probe(step)
+        if step in (3, 6, 7):
+            wanted[str(step)] = expected()
+    history = json.loads(path.read_text())
+    assert list(history["steps"]) == ["0", "3", "6", "7"]  # every 3 steps and the last
+    for step, summary in wanted.items():
+        entry = history["steps"][step]
+        assert entry["ratio"] == pytest.approx(summary["ratio"], rel=1e-9)
+        assert entry["worst_abs_log2"] == pytest.approx(summary["worst_abs_log2"], rel=1e-9)
+        assert entry["phi_far_near"] == pytest.approx(summary["phi_far_near"], rel=1e-9)
+        assert 0 < entry["corridor_ratio"] < math.inf
+    assert history["steps"]["3"]["ratio"] != history["steps"]["0"]["ratio"]
+
+    # resume=true: the history is kept, nothing is measured until the next scheduled step.
+    again = YardstickProbe(psi, phi, env, path, every=3, total_steps=9, options=opts)
+    assert list(json.loads(path.read_text())["steps"]) == ["0", "3", "6", "7"]
+    again(8)
+    again(9)
+    assert list(json.loads(path.read_text())["steps"]) == ["0", "3", "6", "7", "9"]
+    with pytest.raises(ValueError, match="yardstick_every"):
+        YardstickProbe(psi, phi, env, tmp_path / "other.json", every=0, total_steps=9, options=opts)

@@ -213,14 +213,17 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
     )
 
 
-def run_pretraining_from_config(cfg: DictConfig, *, write_summary: bool = True) -> dict:
+def run_pretraining_from_config(cfg: DictConfig, *, write_summary: bool = True, phi_hooks=None) -> dict:
     """:func:`~torchrl_simmetric.pretrain.run_pretraining` on a ``configs/pretrain.yaml``
     config, in the run folder ``cfg.out_dir`` (:func:`open_run_dir`; ``resume=true`` needs a
     run there); returns the summary. The analysis of the encoders is ``recipes/pretrain.py``'s
-    (``pretrain_and_analyse``)."""
+    (``pretrain_and_analyse``), and so are the ``phi_hooks`` it hands over."""
     settings = pretrain_settings_from_config(cfg)
     return run_pretraining(
-        settings, open_run_dir=lambda: open_run_dir(cfg, resume_needs_run=True), write_summary=write_summary
+        settings,
+        open_run_dir=lambda: open_run_dir(cfg, resume_needs_run=True),
+        write_summary=write_summary,
+        phi_hooks=phi_hooks,
     )
 
 

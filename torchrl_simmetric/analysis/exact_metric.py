@@ -4,6 +4,7 @@ and the yardstick of a trained phi's fidelity to it in Nav2D."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -18,6 +19,9 @@ __all__ = [
     "exact_recursive_metric",
     "fidelity_yardstick",
     "summarise_yardstick",
+    "YardstickReference",
+    "yardstick_of",
+    "yardstick_reference",
 ]
 
 
@@ -294,7 +298,113 @@ def _one_move_cells(obstacles: torch.Tensor, agent: torch.Tensor) -> torch.Tenso
 YARDSTICK_TOL = 1e-8
 
 
+@dataclass(frozen=True)
+class YardstickReference:
+    """The exact side of :func:`fidelity_yardstick`, solved once for a psi and a set of states:
+    what :func:`yardstick_of` needs to measure any number of phis (e.g. one every few hundred
+    training steps) at the cost of encoding a few images each.
+
+    Attributes:
+        states: per state, ``(grid, agent, neighbours, cells, ring, valid)`` (the map, the
+            agent cell, its free neighbours, the chosen cells and their distance index, which
+            cells have a defined ratio), or None where the agent is boxed in (no unit).
+        exact_rel, psi_rel: float64 ``[N, max_distance]``, as in :func:`fidelity_yardstick`.
+        units: float64 ``[N, 2]``: the exact metric's and psi's one-move units.
+        num_cells, excluded: int64 ``[max_distance]``.
+        batch_size: the encoder batch of these maps.
+    """
+
+    states: tuple
+    exact_rel: torch.Tensor
+    psi_rel: torch.Tensor
+    units: torch.Tensor
+    num_cells: torch.Tensor
+    excluded: torch.Tensor
+    batch_size: int
+
+    @property
+    def max_distance(self) -> int:
+        return int(self.exact_rel.shape[1])
+
+
 @torch.no_grad()
+def yardstick_reference(
+    base_encoder: nn.Module,
+    obstacles: torch.Tensor,
+    agent: torch.Tensor,
+    goal: torch.Tensor | None = None,
+    *,
+    max_distance: int = 8,
+    cells_per_distance: int = 4,
+    gamma: float = 0.75,
+    action_reduction: str | ActionReduction = "mean",
+    seed: int = 0,
+) -> YardstickReference:
+    """The exact fixed point's and psi's side of :func:`fidelity_yardstick` (same arguments,
+    but phi): the cells drawn and solved once, for :func:`yardstick_of`."""
+    obstacles, agent = obstacles.cpu(), agent.cpu()
+    goal = None if goal is None else goal.cpu()
+    n, height, width = obstacles.shape
+    batch_size = max(64, 131_072 // (height * width))  # encoder batches of 2^17 pixels: cache-friendlier
+    solve = {"gamma": gamma, "action_reduction": action_reduction, "tol": YARDSTICK_TOL, "batch_size": batch_size}
+    gen = torch.Generator().manual_seed(seed)
+    rel = {key: torch.full((n, max_distance), math.nan, dtype=torch.float64) for key in ("exact", "psi")}
+    num_cells = torch.zeros(max_distance, dtype=torch.int64)
+    excluded = torch.zeros(max_distance, dtype=torch.int64)
+    units = torch.full((n, 2), math.nan, dtype=torch.float64)
+    states = []
+    for i in range(n):
+        grid, where = obstacles[i], agent[i]
+        neighbours = _one_move_cells(grid, where)
+        if not len(neighbours):
+            states.append(None)  # the agent is boxed in: no unit
+            continue
+        cells, ring = _pick_cells(grid, where, None if goal is None else goal[i], max_distance, cells_per_distance, gen)
+        (unit_exact, unit_psi), (exact, psi_att) = _exact_and_psi_attention(base_encoder, grid, where, cells, **solve)
+        units[i] = torch.tensor([unit_exact, unit_psi], dtype=torch.float64)
+        valid = exact > 1e-6 * unit_exact
+        num_cells += torch.bincount(ring[valid], minlength=max_distance)
+        excluded += torch.bincount(ring[~valid], minlength=max_distance)
+        for key, att, unit in (("exact", exact, unit_exact), ("psi", psi_att, unit_psi)):
+            rel[key][i] = _ring_means(att[valid] / unit, ring[valid], max_distance)
+        states.append((grid, where, neighbours, cells, ring, valid))
+    return YardstickReference(
+        states=tuple(states),
+        exact_rel=rel["exact"],
+        psi_rel=rel["psi"],
+        units=units,
+        num_cells=num_cells,
+        excluded=excluded,
+        batch_size=batch_size,
+    )
+
+
+@torch.no_grad()
+def yardstick_of(reference: YardstickReference, encoder: nn.Module) -> dict:
+    """:func:`fidelity_yardstick`'s result for ``encoder`` (phi) against a ``reference``
+    solved before (:func:`yardstick_reference`): encodes, per state, the state, its one-move
+    neighbours and the states with one obstacle added; no solve."""
+    n, max_distance = reference.exact_rel.shape
+    phi_rel = torch.full((n, max_distance), math.nan, dtype=torch.float64)
+    unit_phi = torch.full((n, 1), math.nan, dtype=torch.float64)
+    for i, state in enumerate(reference.states):
+        if state is None:
+            continue
+        grid, where, neighbours, cells, ring, valid = state
+        unit, att = _encoder_attention(encoder, grid, where, neighbours, cells, reference.batch_size)
+        unit_phi[i] = unit
+        phi_rel[i] = _ring_means(att[valid] / unit, ring[valid], max_distance)
+    units = torch.cat((reference.units[:, :1], unit_phi, reference.units[:, 1:]), dim=1)
+    return {
+        "exact_rel": reference.exact_rel,
+        "phi_rel": phi_rel,
+        "psi_rel": reference.psi_rel,
+        "num_cells": reference.num_cells,
+        "excluded": reference.excluded,
+        "units": units,
+    }
+
+
 def fidelity_yardstick(
     base_encoder: nn.Module,
     encoder: nn.Module,
@@ -325,7 +435,9 @@ def fidelity_yardstick(
     directly (phi's training target is C rescaled, ``base_scale``). Everything is encoded in
     float32 (one obstacle moves a latent by little; bf16 rounding is of that order). Cells
     whose exact attention is ~0 (below ``1e-6`` units; nothing there reaches the agent, so the
-    ratio is undefined) are left out and counted.
+    ratio is undefined) are left out and counted. To measure several phis on one psi, solve
+    once with :func:`yardstick_reference` and call :func:`yardstick_of` per phi (this function
+    is the two in a row).
 
     Args:
         base_encoder: psi, ``observation [B, 3, H, W] -> z [B, D]``.
@@ -339,41 +451,25 @@ def fidelity_yardstick(
         distance ``j + 1``; the mean over the chosen cells, NaN where none); ``num_cells`` and
         ``excluded``: int64 ``[max_distance]``; ``units``: float64 ``[N, 3]`` (exact, phi, psi).
     """
-    obstacles, agent = obstacles.cpu(), agent.cpu()
-    goal = None if goal is None else goal.cpu()
-    n, height, width = obstacles.shape
-    batch_size = max(64, 131_072 // (height * width))  # encoder batches of 2^17 pixels: cache-friendlier
-    solve = {"gamma": gamma, "action_reduction": action_reduction, "tol": YARDSTICK_TOL, "batch_size": batch_size}
-    gen = torch.Generator().manual_seed(seed)
-    rel = {key: torch.full((n, max_distance), math.nan, dtype=torch.float64) for key in ("exact", "phi", "psi")}
-    num_cells = torch.zeros(max_distance, dtype=torch.int64)
-    excluded = torch.zeros(max_distance, dtype=torch.int64)
-    units = torch.full((n, 3), math.nan, dtype=torch.float64)
-    for i in range(n):
-        grid, where = obstacles[i], agent[i]
-        neighbours = _one_move_cells(grid, where)
-        if not len(neighbours):
-            continue  # the agent is boxed in: no unit
-        cells, ring = _pick_cells(grid, where, None if goal is None else goal[i], max_distance, cells_per_distance, gen)
-        (unit_exact, unit_psi), (exact, psi_att) = _exact_and_psi_attention(base_encoder, grid, where, cells, **solve)
-        unit_phi, phi_att = _encoder_attention(encoder, grid, where, neighbours, cells, batch_size)
-        units[i] = torch.tensor([unit_exact, unit_phi, unit_psi], dtype=torch.float64)
+    reference = yardstick_reference(
+        base_encoder,
+        obstacles,
+        agent,
+        goal,
+        max_distance=max_distance,
+        cells_per_distance=cells_per_distance,
+        gamma=gamma,
+        action_reduction=action_reduction,
+        seed=seed,
+    )
+    return yardstick_of(reference, encoder)
 
-        valid = exact > 1e-6 * unit_exact
-        counts = torch.bincount(ring[valid], minlength=max_distance)
-        num_cells += counts
-        excluded += torch.bincount(ring[~valid], minlength=max_distance)
-        for key, att, unit in (("exact", exact, unit_exact), ("phi", phi_att, unit_phi), ("psi", psi_att, unit_psi)):
-            sums = torch.zeros(max_distance, dtype=torch.float64).index_add_(0, ring[valid], att[valid] / unit)
-            rel[key][i] = (sums / counts).masked_fill(counts == 0, math.nan)
-    return {
-        "exact_rel": rel["exact"],
-        "phi_rel": rel["phi"],
-        "psi_rel": rel["psi"],
-        "num_cells": num_cells,
-        "excluded": excluded,
-        "units": units,
-    }
+
+def _ring_means(values: torch.Tensor, ring: torch.Tensor, max_distance: int) -> torch.Tensor:
+    """The mean of ``values`` per distance index ``ring`` (NaN where a distance has none)."""
+    counts = torch.bincount(ring, minlength=max_distance)
+    sums = torch.zeros(max_distance, dtype=torch.float64).index_add_(0, ring, values.double())
+    return (sums / counts).masked_fill(counts == 0, math.nan)
 
 
 def _pick_cells(grid, where, goal, max_distance: int, per_distance: int, gen) -> tuple[torch.Tensor, torch.Tensor]:

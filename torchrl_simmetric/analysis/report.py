@@ -11,6 +11,7 @@ attention over that of the exact metric it is trained towards.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 from collections.abc import Mapping
@@ -22,7 +23,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import yaml  # noqa: E402
 
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
@@ -33,13 +33,23 @@ from torchrl_simmetric.analysis.point_mass import (  # noqa: E402
     plot_figure5,
     towards_share,
 )
+from torchrl_simmetric.analysis.probe import HISTORY_FILE, run_metric, yardstick_states  # noqa: E402
 from torchrl_simmetric.data import make_expert_policy  # noqa: E402
 from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
 from torchrl_simmetric.modules.io import ENCODER_KINDS, load_encoder  # noqa: E402
 from torchrl_simmetric.utils import atomic_write_json  # noqa: E402
 
-__all__ = ["analyse_point_mass_run", "analyse_run", "attention_table", "main", "yardstick_report", "yardstick_table"]
+__all__ = [
+    "analyse_point_mass_run",
+    "analyse_run",
+    "analysis_options",
+    "attention_table",
+    "main",
+    "plot_yardstick_steps",
+    "yardstick_report",
+    "yardstick_table",
+]
 
 NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
 DEFAULTS = {
@@ -50,6 +60,11 @@ DEFAULTS = {
     "exact_states": 8,
     "exact_cells_per_distance": 4,
 }
+
+
+def analysis_options(options: Mapping | None = None) -> dict:
+    """:data:`DEFAULTS` updated by ``options``' keys among them (other keys are ignored)."""
+    return {**DEFAULTS, **{k: v for k, v in (options or {}).items() if k in DEFAULTS}}
 
 
 def _save(fig, path: Path) -> None:
@@ -136,6 +151,39 @@ def _latent_spread(encoders: dict, observations: torch.Tensor, progress: bool) -
     return spread
 
 
+def plot_yardstick_steps(history: Mapping, path: str | Path) -> None:
+    """``yardstick_steps.png``: phi / exact per L1 distance against steps (left; 0.5-2 shaded:
+    within 2x) and the worst ``|log2|``, far / near and Fig. 4 ratio against steps with their
+    targets (right)."""
+    steps = sorted(int(s) for s in history["steps"])
+    entries = [history["steps"][str(s)] for s in steps]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    distances = len(entries[0]["ratio"])
+    cmap = plt.get_cmap("viridis")
+    for j in range(distances):
+        values = [math.nan if e["ratio"][j] is None else e["ratio"][j] for e in entries]
+        left.plot(steps, values, marker=".", color=cmap(j / max(1, distances - 1)), label=f"L1 {j + 1}")
+    left.axhspan(0.5, 2.0, color="0.85", zorder=0)
+    left.set_yscale("log")
+    left.set_xlabel("phi steps")
+    left.set_ylabel("phi / exact attention")
+    left.legend(fontsize=7, ncol=2)
+    for key, label, target in (
+        ("worst_abs_log2", "worst |log2| (L1 1-6), target 1", 1.0),
+        ("phi_far_near", "far / near (L1 6-8 / 1), target 0.1", 0.1),
+        ("corridor_ratio", "Fig. 4 outside / blocking, target 0.05", 0.05),
+    ):
+        values = [math.nan if e[key] is None else e[key] for e in entries]
+        (line,) = right.plot(steps, values, marker=".", label=label)
+        right.axhline(target, color=line.get_color(), ls=":", lw=1)
+    right.set_yscale("log")
+    right.set_xlabel("phi steps")
+    right.legend(fontsize=7)
+    for ax in (left, right):
+        ax.grid(alpha=0.3)
+    _save(fig, Path(path))
+
+
 def yardstick_table(summary: dict, num_cells, excluded) -> str:
     """The per-distance numbers of :func:`summarise_yardstick` (markdown)."""
 
@@ -170,14 +218,13 @@ def yardstick_report(
     clear corridors). A few seconds per state on a 10 x 10 grid (2-core CPU)."""
     started = time.perf_counter()
     psi, phi = encoders["single_step"], encoders["multi_step"]
-    env = Nav2DEnv(**env_kwargs, batch_size=(num_states,), seed=seed)
-    td = env.reset()
+    obstacles, agent, goal = yardstick_states(env_kwargs, num_states, seed)
     raw = fidelity_yardstick(
         psi,
         phi,
-        td["observation"][:, 0] > 0,
-        td["achieved_goal"],
-        td["desired_goal"],
+        obstacles,
+        agent,
+        goal,
         max_distance=max_distance,
         cells_per_distance=cells_per_distance,
         gamma=gamma,
@@ -250,13 +297,6 @@ def _print_yardstick(record: dict, summary: dict) -> None:
     )
 
 
-def _run_metric(run_dir: Path) -> tuple[float, str]:
-    """``multi_step.gamma`` and ``action_reduction`` of a run (its ``config.yaml``), else the paper's."""
-    path = run_dir / "config.yaml"
-    ms = (yaml.safe_load(path.read_text()) or {}).get("multi_step", {}) if path.exists() else {}
-    return float(ms.get("gamma", 0.75)), str(ms.get("action_reduction", "mean"))
-
-
 def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progress: bool = True) -> dict:
     """Write ``attention.png``, ``attention_by_distance.png`` and ``corridor_tsne.png`` into
     ``run_dir`` and return (and save as ``analysis.json``) the numbers behind them; with
@@ -267,8 +307,7 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
     ``options``: any of :data:`DEFAULTS`' keys (other keys are ignored)."""
 
     run_dir = Path(run_dir)
-    opts = dict(DEFAULTS)
-    opts.update({k: v for k, v in (options or {}).items() if k in DEFAULTS})
+    opts = analysis_options(options)
     encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
     exact_states = int(opts["exact_states"])
     if encoders["multi_step"].env["name"] == "point_mass":  # the yardstick needs a tabular MDP: none here
@@ -308,7 +347,7 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
 
     # The yardstick: phi against the exact fixed point of eq. 2 it is trained towards.
     if exact_states > 0:
-        gamma, reduction = _run_metric(run_dir)
+        gamma, reduction = run_metric(run_dir)
         result["yardstick"] = yardstick_report(
             encoders,
             env_kwargs,
@@ -321,6 +360,11 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
             corridor_phi=result.get("corridor", {}).get("multi_step"),
             progress=progress,
         )
+    # The yardstick against phi's steps, where the run measured it (analysis.yardstick_every).
+    if (run_dir / HISTORY_FILE).exists():
+        history = json.loads((run_dir / HISTORY_FILE).read_text())
+        plot_yardstick_steps(history, run_dir / "yardstick_steps.png")
+        result["yardstick_steps"] = history
     atomic_write_json(run_dir / "analysis.json", result)
     return result
 

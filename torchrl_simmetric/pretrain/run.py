@@ -24,7 +24,11 @@ from torchrl_simmetric.pretrain.settings import PretrainSettings
 from torchrl_simmetric.pretrain.stages import check_multi_step, multi_step_data, multi_step_stage, single_step_stage
 from torchrl_simmetric.utils import atomic_write_json
 
-__all__ = ["run_pretraining"]
+__all__ = ["PhiHooks", "run_pretraining"]
+
+#: ``phi_hooks(psi=, phi=, run_dir=, env=, total_steps=) -> [hook(step), ...]``: extra hooks for
+#: phi's stage (``env``: ``{"name", "kwargs"}`` of the dataset's env).
+PhiHooks = Callable[..., list[Callable[[int], None]]]
 
 
 @dataclass
@@ -145,7 +149,7 @@ def _observations(rb: TensorDictReplayBuffer, batches: int, device: torch.device
     return torch.cat([rb.sample()["observation"] for _ in range(batches)]).to(device)
 
 
-def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run) -> dict:
+def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks: PhiHooks | None) -> dict:
     """phi trained on the frozen ``psi`` (or resumed), saved; returns its summary."""
     ms = settings.multi_step
     psi.eval().requires_grad_(False)
@@ -159,13 +163,20 @@ def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run) -> dict:
         init_from_base(phi, psi, run.rb.sample()["observation"])
     elif ms.init == "small":
         scale_to_mean_distance(phi, run.rb.sample()["observation"], SMALL_START)
-    record = run.train(multi_step_stage(ms, phi, psi, run.num_actions, rb.sample))
+    stage = multi_step_stage(ms, phi, psi, run.num_actions, rb.sample)
+    if phi_hooks is not None:
+        stage.hooks += phi_hooks(psi=psi, phi=phi, run_dir=run.dir, env=run.env, total_steps=int(ms.steps))
+    record = run.train(stage)
     save_encoder(phi, run.dir / "multi_step_encoder.pt", kind="multi_step", env=run.env)
     return record
 
 
 def run_pretraining(
-    settings: PretrainSettings, *, open_run_dir: Callable[[], Path], write_summary: bool = True
+    settings: PretrainSettings,
+    *,
+    open_run_dir: Callable[[], Path],
+    write_summary: bool = True,
+    phi_hooks: PhiHooks | None = None,
 ) -> dict[str, Any]:
     """The whole of ``recipes/pretrain.py`` but its analysis: data, psi, phi, summary.
 
@@ -177,6 +188,11 @@ def run_pretraining(
     Returns the summary, also written to the run folder's ``summary.json`` unless
     ``write_summary`` is false (``recipes/pretrain.py`` writes it itself, once its analysis of
     the encoders is in it).
+
+    ``phi_hooks(psi=, phi=, run_dir=, env=, total_steps=)`` returns extra ``hook(step)``
+    callables for phi's stage (run after each step, see :class:`Stage`), e.g.
+    :func:`torchrl_simmetric.analysis.probe.yardstick_hooks`, which measures phi against the
+    exact metric as it trains.
     """
     started = time.perf_counter()
     # 1. Inputs, checked by the parts that use them, before any work.
@@ -200,7 +216,7 @@ def run_pretraining(
     psi, summary["single_step"] = _single_step(settings, run)
 
     # 4. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
-    summary["multi_step"] = _multi_step(settings, psi, run)
+    summary["multi_step"] = _multi_step(settings, psi, run, phi_hooks)
 
     # 5. The summary.
     summary["wall_s"] = round(time.perf_counter() - started, 1)
