@@ -12,7 +12,8 @@ encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=n
 finetune: true            # whether the encoder trains with the Q head
 latent_scale: none        # none (paper) | unit: scale the encoder's output (pretrained, or the fresh
                           # one of init=none) by one factor so its latents vary with std 1 (distances
-                          # keep their ratios)
+                          # keep their ratios) | pretrained: unit for init=single_step / multi_step,
+                          # none for init=none (see README, Fig. 2)
 
 total_steps: 100_000      # env steps
 collector:

@@ -77,6 +77,13 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     # A fresh encoder (init=none) is scaled the same way: its latents barely vary either.
     fresh = run_dqn_her_from_config(config("init=none", "latent_scale=unit", f"out_dir={tmp_path / 'c'}"))
     assert fresh["latent_factor"] > 1
+    # latent_scale=pretrained: the pretrained encoder as with unit (the same factor), the fresh one as built.
+    pre = run_dqn_her_from_config(
+        config("init=multi_step", f"encoder_path={run}", "latent_scale=pretrained", f"out_dir={tmp_path / 'd'}")
+    )
+    assert pre["latent_factor"] == pytest.approx(scaled["latent_factor"], rel=1e-6)
+    kept = run_dqn_her_from_config(config("init=none", "latent_scale=pretrained", f"out_dir={tmp_path / 'e'}"))
+    assert kept["latent_factor"] is None
 
 
 @pytest.mark.parametrize(
@@ -85,7 +92,7 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
         (["init=multi_step"], ValueError, "init=multi_step needs encoder_path=RUN_DIR"),
         (["init=both"], ValueError, "init must be none, single_step or multi_step"),
         (["buffer.strategy=last"], ValueError, "unknown HER strategy 'last'"),
-        (["latent_scale=big"], ValueError, "latent_scale must be none or unit"),
+        (["latent_scale=big"], ValueError, "latent_scale must be one of none, unit, pretrained"),
         (["autocast=bfloat16"], ValueError, "autocast must be one of auto, bf16"),
     ],
 )

@@ -25,6 +25,9 @@ __all__ = ["DQNRun", "make_encoder", "run_dqn_her"]
 LATENT_SCALE_SEED_OFFSET = 20_000
 #: ... and those a fresh encoder's ``encoder.data_init`` sees, ``seed + this``.
 DATA_INIT_SEED_OFFSET = 30_000
+#: ``latent_scale`` values: as built or trained (``none``, the paper); every encoder's latents
+#: scaled by one factor to std 1 (``unit``); ``unit`` for pretrained encoders only (``pretrained``).
+LATENT_SCALES = (None, "none", "unit", "pretrained")
 
 
 @dataclass(kw_only=True)
@@ -36,7 +39,8 @@ class DQNRun:
     encoder_path: str | None = None  # out_dir of recipes/pretrain.py (needed unless init=none)
     encoder: Mapping = field(default_factory=dict)  # init=none: the architecture (configs/encoder/<env>.yaml)
     finetune: bool = True  # whether the encoder trains with the Q head
-    latent_scale: str | None = "none"  # none (paper) | unit: latents scaled by one factor to std 1
+    latent_scale: str | None = "none"  # none (paper) | unit: latents scaled by one factor to std 1 |
+    # pretrained: unit for a pretrained encoder (init=single_step / multi_step), none for a fresh one
     logger: str | None = "csv"  # csv | tensorboard | none
     progress: bool = True  # print each evaluation's row
     resume: bool = False  # continue from the run folder's checkpoint.pt
@@ -50,8 +54,10 @@ def _check(run: DQNRun) -> None:
         raise ValueError(
             f"init={run.init} needs encoder_path=RUN_DIR, the out_dir of a `python recipes/pretrain.py` run."
         )
-    if run.latent_scale not in (None, "none", "unit"):
-        raise ValueError(f"latent_scale must be none or unit, got {run.latent_scale!r}.")
+    if run.latent_scale not in LATENT_SCALES:
+        raise ValueError(
+            f"latent_scale must be one of {', '.join(map(str, LATENT_SCALES[1:]))}, got {run.latent_scale!r}."
+        )
 
 
 def _reset_states(settings: DQNSettings, seed_offset: int, num: int) -> torch.Tensor:
@@ -61,7 +67,7 @@ def _reset_states(settings: DQNSettings, seed_offset: int, num: int) -> torch.Te
 
 def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float | None]:
     """The Q-network's encoder for ``settings``' env, built or loaded as ``run`` says, and the
-    factor ``latent_scale=unit`` scaled it by (None: not scaled)."""
+    factor ``latent_scale`` scaled it by (None: not scaled)."""
     observation_shape = tuple(make_env(settings, seed=0).observation_spec["observation"].shape[-3:])
     if run.init == "none":
         encoder = build_encoder(observation_shape, run.encoder)
@@ -76,7 +82,7 @@ def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float |
             )
         encoder.train()
     latent_factor = None
-    if run.latent_scale == "unit":
+    if run.latent_scale == "unit" or (run.latent_scale == "pretrained" and run.init != "none"):
         latent_factor = rescale_latent(encoder, _reset_states(settings, LATENT_SCALE_SEED_OFFSET, 256))
     if not run.finetune:
         encoder.requires_grad_(False)
