@@ -10,10 +10,11 @@ defaults:
 init: none                # none | single_step (psi) | multi_step (phi): the Q-network's encoder
 encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=none)
 finetune: true            # whether the encoder trains with the Q head
-latent_scale: none        # none (paper) | unit: scale the encoder's output (pretrained, or the fresh
-                          # one of init=none) by one factor so its latents vary with std 1 (distances
-                          # keep their ratios) | pretrained: unit for init=single_step / multi_step,
-                          # none for init=none (see README, Fig. 2)
+latent_scale: pretrained  # deviation (session 19): unit for init=single_step / multi_step, none for
+                          # init=none | unit: scale the encoder's output (pretrained, or the fresh one
+                          # of init=none) by one factor so its latents vary with std 1 (distances keep
+                          # their ratios) | none: the paper's. Measured in README, Fig. 2: scaling lifts
+                          # both pretrained encoders (phi's latents ~135x too small) and hurts a fresh one
 
 total_steps: 100_000      # env steps
 collector:

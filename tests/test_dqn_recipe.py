@@ -65,7 +65,9 @@ def test_recipe_writes_the_contract_summary(tmp_path):
 def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     run = fake_pretrain_run(tmp_path / "pre", 8)
     summary = run_dqn_her_from_config(
-        config("init=multi_step", f"encoder_path={run}", "finetune=false", f"out_dir={tmp_path / 'a'}")
+        config(
+            "init=multi_step", f"encoder_path={run}", "finetune=false", "latent_scale=none", f"out_dir={tmp_path / 'a'}"
+        )
     )
     assert summary["init"] == "multi_step" and summary["finetune"] is False
     assert summary["env_steps"] >= 120
@@ -77,12 +79,10 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     # A fresh encoder (init=none) is scaled the same way: its latents barely vary either.
     fresh = run_dqn_her_from_config(config("init=none", "latent_scale=unit", f"out_dir={tmp_path / 'c'}"))
     assert fresh["latent_factor"] > 1
-    # latent_scale=pretrained: the pretrained encoder as with unit (the same factor), the fresh one as built.
-    pre = run_dqn_her_from_config(
-        config("init=multi_step", f"encoder_path={run}", "latent_scale=pretrained", f"out_dir={tmp_path / 'd'}")
-    )
+    # The default, latent_scale=pretrained: a pretrained encoder as with unit (the same factor), a fresh one as built.
+    pre = run_dqn_her_from_config(config("init=multi_step", f"encoder_path={run}", f"out_dir={tmp_path / 'd'}"))
     assert pre["latent_factor"] == pytest.approx(scaled["latent_factor"], rel=1e-6)
-    kept = run_dqn_her_from_config(config("init=none", "latent_scale=pretrained", f"out_dir={tmp_path / 'e'}"))
+    kept = run_dqn_her_from_config(config("init=none", f"out_dir={tmp_path / 'e'}"))
     assert kept["latent_factor"] is None
 
 

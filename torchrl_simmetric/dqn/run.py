@@ -39,8 +39,9 @@ class DQNRun:
     encoder_path: str | None = None  # out_dir of recipes/pretrain.py (needed unless init=none)
     encoder: Mapping = field(default_factory=dict)  # init=none: the architecture (configs/encoder/<env>.yaml)
     finetune: bool = True  # whether the encoder trains with the Q head
-    latent_scale: str | None = "none"  # none (paper) | unit: latents scaled by one factor to std 1 |
-    # pretrained: unit for a pretrained encoder (init=single_step / multi_step), none for a fresh one
+    # pretrained (the recipe's default): unit for a pretrained encoder (init=single_step / multi_step),
+    # none for a fresh one | unit: every encoder's latents scaled by one factor to std 1 | none (paper)
+    latent_scale: str | None = "pretrained"
     logger: str | None = "csv"  # csv | tensorboard | none
     progress: bool = True  # print each evaluation's row
     resume: bool = False  # continue from the run folder's checkpoint.pt
