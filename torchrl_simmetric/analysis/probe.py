@@ -98,9 +98,11 @@ class YardstickProbe:
             seed=int(opts["seed"]),
         )
         if size >= 8:  # the corridor layout needs room
-            self._corridor = corridor_states(
+            corridor = corridor_states(
                 64, grid_size=size, num_obstacles=int(self.env_kwargs["num_obstacles"]), seed=int(opts["seed"])
             )
+            if int((corridor[2] < 0).sum()) >= 2:  # corridor_distances needs 2 clear corridors: else no ratio
+                self._corridor = corridor
 
     def measure(self, step: int) -> dict:
         """The yardstick of phi as it is now, recorded as ``step``."""
