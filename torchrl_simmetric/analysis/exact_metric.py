@@ -322,10 +322,6 @@ class YardstickReference:
     excluded: torch.Tensor
     batch_size: int
 
-    @property
-    def max_distance(self) -> int:
-        return int(self.exact_rel.shape[1])
-
 
 @torch.no_grad()
 def yardstick_reference(

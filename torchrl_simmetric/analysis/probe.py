@@ -24,7 +24,14 @@ from torchrl_simmetric.analysis.exact_metric import summarise_yardstick, yardsti
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.utils import atomic_write_json
 
-__all__ = ["HISTORY_FILE", "YardstickProbe", "run_metric", "yardstick_hooks", "yardstick_states"]
+__all__ = [
+    "HISTORY_FILE",
+    "YardstickProbe",
+    "run_metric",
+    "yardstick_hooks",
+    "yardstick_max_distance",
+    "yardstick_states",
+]
 
 #: The probe's history in a run folder.
 HISTORY_FILE = "yardstick_steps.json"
@@ -38,6 +45,12 @@ def yardstick_states(env_kwargs: Mapping, num_states: int, seed: int):
     kwargs = {**env_kwargs, "layout": "random"}
     td = Nav2DEnv(**kwargs, batch_size=(num_states,), seed=seed).reset()
     return td["observation"][:, 0] > 0, td["achieved_goal"], td["desired_goal"]
+
+
+def yardstick_max_distance(max_distance: int, grid_size: int) -> int:
+    """The farthest L1 distance the yardstick takes on a ``grid_size`` grid: ``max_distance``,
+    at most the grid's diameter."""
+    return min(int(max_distance), 2 * (int(grid_size) - 1))
 
 
 def run_metric(run_dir: Path) -> tuple[float, str]:
@@ -150,10 +163,9 @@ def yardstick_hooks(every: int, options: Mapping) -> Callable[..., list]:
         if env["name"] != "nav2d" or int(options["exact_states"]) <= 0:
             return []
         gamma, reduction = run_metric(run_dir)
-        size = int(env["kwargs"]["grid_size"])
         opts = {
             **options,
-            "max_distance": min(int(options["max_distance"]), 2 * (size - 1)),
+            "max_distance": yardstick_max_distance(options["max_distance"], env["kwargs"]["grid_size"]),
             "gamma": gamma,
             "action_reduction": reduction,
         }

@@ -33,7 +33,12 @@ from torchrl_simmetric.analysis.point_mass import (  # noqa: E402
     plot_figure5,
     towards_share,
 )
-from torchrl_simmetric.analysis.probe import HISTORY_FILE, run_metric, yardstick_states  # noqa: E402
+from torchrl_simmetric.analysis.probe import (  # noqa: E402
+    HISTORY_FILE,
+    run_metric,
+    yardstick_max_distance,
+    yardstick_states,
+)
 from torchrl_simmetric.data import make_expert_policy  # noqa: E402
 from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
 from torchrl_simmetric.envs.grid import render_observation  # noqa: E402
@@ -315,7 +320,7 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
     env_kwargs = dict(encoders["multi_step"].env["kwargs"])
     env_kwargs["layout"] = "random"
     size = int(env_kwargs["grid_size"])
-    max_distance = min(int(opts["max_distance"]), 2 * (size - 1))
+    max_distance = yardstick_max_distance(opts["max_distance"], size)
 
     # Fig. 3: attention in random states of the env the encoders were trained on.
     env = Nav2DEnv(**env_kwargs, batch_size=(int(opts["num_states"]),), seed=int(opts["seed"]))
