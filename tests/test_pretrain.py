@@ -85,6 +85,7 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     steps = summary["analysis"]["yardstick_steps"]["steps"]
     assert list(steps) == ["0", "4", "8", "10"]
     assert steps["10"]["ratio"] == summary["analysis"]["yardstick"]["ratio"]
+    assert steps["10"]["corridor_ratio"] == summary["analysis"]["corridor"]["multi_step"]["ratio"]  # Fig. 4's
     assert summary["single_step"]["steps"] == 10 and summary["multi_step"]["steps"] == 10
     assert summary["autocast"]["requested"] == "auto" and summary["autocast"]["used"] in ("bf16", "none")
     assert "attention_by_distance" in summary["analysis"] and "corridor" in summary["analysis"]

@@ -9,6 +9,8 @@ import torch
 from torch import nn
 
 from torchrl_simmetric.analysis import (
+    corridor_distances,
+    corridor_states,
     exact_cross_metric,
     exact_obstacle_attention,
     exact_recursive_metric,
@@ -179,6 +181,7 @@ def test_yardstick_probe_measures_on_schedule_against_one_reference_and_resumes(
         "exact_states": 2,
         "exact_cells_per_distance": 2,
         "max_distance": 6,
+        "tsne_states": 64,
         "seed": 5,
         "gamma": 0.75,
         "action_reduction": "mean",
@@ -187,10 +190,12 @@ def test_yardstick_probe_measures_on_schedule_against_one_reference_and_resumes(
     probe = YardstickProbe(psi, phi, env, path, every=3, total_steps=7, options=opts)
     assert list(json.loads(path.read_text())["steps"]) == ["0"]  # the untrained phi, at once
     obstacles, agent, goal = yardstick_states(env, 2, 5)
+    corridor = corridor_states(64, grid_size=size, num_obstacles=4, seed=5)  # as the final analysis draws them
 
-    def expected():  # the whole yardstick, solved afresh for phi as it is now
+    def expected():  # the whole yardstick, solved afresh for phi as it is now, and Fig. 4's ratio
         raw = fidelity_yardstick(psi, phi, obstacles, agent, goal, max_distance=6, cells_per_distance=2, seed=5)
-        return summarise_yardstick(raw["exact_rel"], raw["phi_rel"])
+        summary = summarise_yardstick(raw["exact_rel"], raw["phi_rel"])
+        return {**summary, "corridor_ratio": corridor_distances(phi, *corridor, autocast=False)["ratio"]}
 
     wanted = {"0": expected()}
     for step in range(1, 8):
@@ -206,7 +211,7 @@ def test_yardstick_probe_measures_on_schedule_against_one_reference_and_resumes(
         assert entry["ratio"] == pytest.approx(summary["ratio"], rel=1e-9)
         assert entry["worst_abs_log2"] == pytest.approx(summary["worst_abs_log2"], rel=1e-9)
         assert entry["phi_far_near"] == pytest.approx(summary["phi_far_near"], rel=1e-9)
-        assert 0 < entry["corridor_ratio"] < math.inf
+        assert entry["corridor_ratio"] == pytest.approx(summary["corridor_ratio"], rel=1e-9)
     assert history["steps"]["3"]["ratio"] != history["steps"]["0"]["ratio"]
 
     # resume=true: the history is kept, nothing is measured until the next scheduled step.

@@ -11,7 +11,10 @@ from torchrl_simmetric.analysis.exact_metric import exact_obstacle_attention
 from torchrl_simmetric.envs import CorridorLayout, Nav2DEnv
 from torchrl_simmetric.envs.grid import render_observation
 
-__all__ = ["corridor_distances", "corridor_states", "corridor_structure", "exact_corridor_ratio"]
+__all__ = ["MAX_CLEAR_STATES", "corridor_distances", "corridor_states", "corridor_structure", "exact_corridor_ratio"]
+
+#: Clear-corridor states :func:`corridor_distances` takes at most (Fig. 4's ratio).
+MAX_CLEAR_STATES = 48
 
 
 def corridor_states(num_states: int, *, grid_size: int = 20, num_obstacles: int = 15, seed: int = 0):
@@ -87,7 +90,7 @@ def corridor_distances(
     agent: torch.Tensor,
     block: torch.Tensor,
     *,
-    max_states: int = 48,
+    max_states: int = MAX_CLEAR_STATES,
     autocast: bool = True,
 ) -> dict:
     """How much single obstacles outside and inside the corridor move a representation.

@@ -13,13 +13,14 @@ folder (kept across ``resume=true``) and is drawn as ``yardstick_steps.png`` by
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import yaml
 from torch import nn
 
-from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states
+from torchrl_simmetric.analysis.corridor import MAX_CLEAR_STATES, corridor_distances, corridor_states
 from torchrl_simmetric.analysis.exact_metric import summarise_yardstick, yardstick_of, yardstick_reference
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.utils import atomic_write_json
@@ -35,8 +36,6 @@ __all__ = [
 
 #: The probe's history in a run folder.
 HISTORY_FILE = "yardstick_steps.json"
-#: Clear-corridor states for the probe's Fig. 4 ratio (the full analysis uses up to 48).
-PROBE_CORRIDOR_STATES = 8
 
 
 def yardstick_states(env_kwargs: Mapping, num_states: int, seed: int):
@@ -64,8 +63,11 @@ class YardstickProbe:
     """A pretraining hook (``hook(step)``) that measures phi's yardstick every ``every`` steps
     and at ``total_steps``, against one exact reference on ``base_encoder`` (psi, frozen while
     phi trains), and writes the history to ``path`` (JSON: per step the ratio phi / exact per
-    L1 distance, the worst ``|log2|`` over 1-6, phi's far / near, and phi's Fig. 4 outside /
-    blocking ratio over a few clear-corridor states).
+    L1 distance, the worst ``|log2|`` over 1-6, phi's far / near, phi's Fig. 4 outside /
+    blocking ratio, and the measurement's seconds). Fig. 4's ratio is taken on the final
+    analysis's corridor states (``tsne_states`` draws, of which up to ``MAX_CLEAR_STATES`` (48)
+    clear corridors, as ``analyse_run`` takes them), so that the last entry is the run's final
+    Fig. 4 ratio.
 
     A fresh probe (no history at ``path``) solves the reference and measures the untrained phi
     as step 0 when it is made; on ``resume=true`` the history is kept and the reference is
@@ -90,6 +92,7 @@ class YardstickProbe:
         self.env_kwargs, self.options = dict(env_kwargs), dict(options)
         self._reference = None
         self._corridor = None
+        self._clear_corridors = None  # how many clear corridors the Fig. 4 ratio averages over
         self.history: dict[str, dict] = {}
         if self.path.exists():
             self.history = json.loads(self.path.read_text())["steps"]
@@ -112,15 +115,20 @@ class YardstickProbe:
         )
         if size >= 8:  # the corridor layout needs room
             corridor = corridor_states(
-                64, grid_size=size, num_obstacles=int(self.env_kwargs["num_obstacles"]), seed=int(opts["seed"])
+                int(opts["tsne_states"]),
+                grid_size=size,
+                num_obstacles=int(self.env_kwargs["num_obstacles"]),
+                seed=int(opts["seed"]),
             )
-            if int((corridor[2] < 0).sum()) >= 2:  # corridor_distances needs 2 clear corridors: else no ratio
-                self._corridor = corridor
+            clear = int((corridor[2] < 0).sum())
+            if clear >= 2:  # corridor_distances needs 2 clear corridors: else no ratio
+                self._corridor, self._clear_corridors = corridor, min(MAX_CLEAR_STATES, clear)
 
     def measure(self, step: int) -> dict:
         """The yardstick of phi as it is now, recorded as ``step``."""
         if self._reference is None:
             self._setup()
+        started = time.perf_counter()
         raw = yardstick_of(self._reference, self.encoder)
         summary = summarise_yardstick(raw["exact_rel"], raw["phi_rel"])
         entry = {
@@ -132,16 +140,15 @@ class YardstickProbe:
             "corridor_ratio": None,
         }
         if self._corridor is not None:
-            entry["corridor_ratio"] = corridor_distances(
-                self.encoder, *self._corridor, max_states=PROBE_CORRIDOR_STATES, autocast=False
-            )["ratio"]
+            entry["corridor_ratio"] = corridor_distances(self.encoder, *self._corridor, autocast=False)["ratio"]
+        entry["seconds"] = round(time.perf_counter() - started, 2)  # this measurement's cost (the solve excluded)
         self.history[str(step)] = entry
         atomic_write_json(
             self.path,
             {
                 "num_states": int(self.options["exact_states"]),
                 "cells_per_distance": int(self.options["exact_cells_per_distance"]),
-                "corridor_states": PROBE_CORRIDOR_STATES,
+                "corridor_states": self._clear_corridors,
                 "steps": dict(sorted(self.history.items(), key=lambda kv: int(kv[0]))),
             },
         )
