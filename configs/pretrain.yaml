@@ -49,6 +49,7 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
     obstacle: 0.0           # multi_step.partners.obstacle=10: the state vs. the same state with one
     move: 0.0               # more obstacle; move: vs. the agent one cell away (Nav2D)
   partner_rows: null        # train the pair terms on the first N samples' partners only (null: all; cheaper steps)
+  partner_loss: null        # the pair terms' error (null: distance_loss): mse | smooth_l1 | relative | log
   relative_floor: 1e-3      # distance_loss=relative|log: floor e, in units of the mean target
   base_scale: batch_mean    # deviation: paper uses none; C / batch mean keeps the target's
                             # scale near 1, without which phi learns no picture in a CPU

@@ -226,6 +226,35 @@ def test_partner_pairs_keep_their_exact_targets(targets, rows):
         assert all(q.grad is None for q in model.parameters())
 
 
+def test_partner_loss_gives_the_pair_terms_their_own_error():
+    """partner_loss="log": the pair term is weight * mean (log(l + e) - log(t + e))^2 with e =
+    relative_floor * its mean target, while the all-pairs term keeps distance_loss (mse)."""
+    T, psi = tabular(seed=5)
+    torch.manual_seed(0)
+    phi = nn.Linear(S, 4, bias=False)
+    common = dict(base_encoder=psi, num_actions=A, gamma=0.75, targets="successors", base_scale="batch_mean")
+    common.update(partners={"near": 2.0}, relative_floor=0.01)
+    td = tabular_batch(T, torch.tensor([1, 2, 0]))
+    td["partners", "near"] = _states_batch(T, (torch.arange(len(td)) * 5 + 1) % S, td, torch.tensor([1, 2, 0]))
+    plain = RecursiveMetricLoss(phi, None, **common)(td)
+    out = RecursiveMetricLoss(phi, None, partner_loss="log", **common)(td)
+    assert torch.allclose(out["loss_metric"], plain["loss_metric"])  # the all-pairs term: still mse
+    t = out["near_target_distance"]  # the pair targets are the same; only their error changes
+    assert torch.allclose(t, plain["near_target_distance"])
+    x, p = td["observation"], td["partners", "near", "observation"]
+    latent = (phi(x) - phi(p)).abs().sum(-1)
+    # The pair targets by hand (eq. 2 with successors, as in the test above), then both errors.
+    sx, sp = td["successors", "observation"], td["partners", "near", "successors", "observation"]
+    c = (psi(x) - psi(p)).abs().sum(-1) / torch.cdist(psi(x), psi(x), p=1).mean()
+    w = torch.stack([(phi(sx[:, a]) - phi(sp[:, a])).abs().sum(-1) for a in range(A)], -1)
+    target = (0.25 * c.unsqueeze(-1) + 0.75 * w).mean(-1)
+    floor = 0.01 * target.mean()
+    expected = 2.0 * (torch.log(latent + floor) - torch.log(target + floor)).pow(2).mean()
+    assert torch.allclose(out["loss_near_pairs"], expected, atol=1e-6)
+    assert torch.allclose(plain["loss_near_pairs"], 2.0 * (latent - target).pow(2).mean(), atol=1e-6)
+    assert not torch.allclose(out["loss_near_pairs"], plain["loss_near_pairs"])
+
+
 def _states_batch(T, states, like, walk):
     """A batch laid out like ``like`` (same actions) for the given states."""
     eye = torch.eye(T.shape[0])
@@ -256,6 +285,7 @@ def test_bad_target_options_and_missing_keys_are_refused():
         ({"targets": "successors", "partners": {"a b": 1.0}}, "partners must map names"),
         ({"targets": "successors", "partners": {"a": 1.0}, "partner_rows": 0}, "partner_rows must be"),
         ({"targets": "successors", "distance_loss": "huber"}, "distance_loss must be one of"),
+        ({"targets": "successors", "partner_loss": "l2"}, "partner_loss must be one of"),
     ]:
         model = kwargs.pop("forward_model", None)
         with pytest.raises(ValueError, match=match):

@@ -192,6 +192,7 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         reset_model_every=ms.reset_model_every,
         partners=dict(ms.partners or {}),
         partner_rows=ms.get("partner_rows"),
+        partner_loss=ms.get("partner_loss"),
         relative_floor=float(ms.relative_floor),
         base_scale=ms.base_scale,
     )

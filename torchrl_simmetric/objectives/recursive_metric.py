@@ -298,6 +298,9 @@ class RecursiveMetricLoss(TransitionLoss):
             drawn at random, so these are a random subset; each partner costs one more
             encoder pass with gradient and, for ``successors`` / ``coupled_walk``, its own
             successors or walk under the target encoder, so fewer rows make a step cheaper.
+        partner_loss: the error of the pair terms, one of ``distance_loss``'s (``None``: the
+            same as ``distance_loss``), e.g. ``"log"`` beside an ``"mse"`` all-pairs term, so
+            that a pair's relative miss counts whatever its distance's size.
         action_spec: the env's action spec (TorchRL ``Categorical`` or ``OneHot``, or a
             ``Composite`` holding ``"action"``); optional, see Actions above.
         save_base_encoder: put psi's weights in ``state_dict()`` (under ``base_encoder.``,
@@ -361,6 +364,7 @@ class RecursiveMetricLoss(TransitionLoss):
         base_scale: str = "none",
         partners: Mapping[str, float] | None = None,
         partner_rows: int | None = None,
+        partner_loss: str | None = None,
         action_spec: TensorSpec | None = None,
         save_base_encoder: bool = False,
     ):
@@ -373,6 +377,8 @@ class RecursiveMetricLoss(TransitionLoss):
             _check_choice("action_reduction", action_reduction, _REDUCTIONS + ("a callable",))
         _check_choice("pairs", pairs, _PAIRS)
         _check_choice("distance_loss", distance_loss, _DISTANCE_LOSSES)
+        if partner_loss is not None:
+            _check_choice("partner_loss", partner_loss, _DISTANCE_LOSSES)
         _check_choice("transition", transition, _TRANSITIONS)
         _check_choice("base_scale", base_scale, _BASE_SCALES)
         _check_combinations(targets, forward_model, transition, action_reduction, base_distance, bool(partners))
@@ -395,6 +401,7 @@ class RecursiveMetricLoss(TransitionLoss):
         self.base_scale = base_scale
         self.partners = {name: float(weight) for name, weight in partners.items()}
         self.partner_rows = None if partner_rows is None else int(partner_rows)
+        self.partner_loss = partner_loss  # None: distance_loss
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -626,14 +633,17 @@ class RecursiveMetricLoss(TransitionLoss):
         return self._target(tensordict, future, future, perm)[0]
 
     # ------------------------------------------------------------------ loss
-    def _error(self, latent: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        if self.distance_loss == "mse":  # eq. 3
+    def _error(
+        self, latent: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None, kind: str | None = None
+    ) -> torch.Tensor:
+        kind = kind or self.distance_loss
+        if kind == "mse":  # eq. 3
             err = (latent - target).pow(2)
-        elif self.distance_loss == "smooth_l1":
+        elif kind == "smooth_l1":
             err = F.smooth_l1_loss(latent, target, reduction="none")
         else:
             floor = self.relative_floor * target.detach().mean().clamp_min(1e-12)
-            if self.distance_loss == "relative":
+            if kind == "relative":
                 err = ((latent - target) / (target + floor)).pow(2)
             else:
                 err = (torch.log(latent + floor) - torch.log(target + floor)).pow(2)
@@ -687,7 +697,7 @@ class RecursiveMetricLoss(TransitionLoss):
             with torch.no_grad():
                 pair_target, _ = self._target(None, own, futures[k], pairing, scale)
             pair_latent = self._pairwise(z[0][:rows], z[k], pairing)
-            out[f"loss_{name}_pairs"] = weight * self._error(pair_latent, pair_target)
+            out[f"loss_{name}_pairs"] = weight * self._error(pair_latent, pair_target, kind=self.partner_loss)
             out[f"{name}_target_distance"] = pair_target.mean().detach()
             out[f"{name}_latent_distance"] = pair_latent.mean().detach()
 

@@ -99,6 +99,7 @@ class MultiStepSettings:
     # same state with one more obstacle; move: vs. the agent one cell away (Nav2D).
     partners: Mapping[str, float] = field(default_factory=lambda: {"obstacle": 0.0, "move": 0.0})
     partner_rows: int | None = None  # train the pair terms on the first N samples' partners only (None: all)
+    partner_loss: str | None = None  # the pair terms' error: mse | smooth_l1 | relative | log (None: distance_loss)
     relative_floor: float = 1e-3  # distance_loss=relative|log: floor e, in units of the mean target
     # deviation: paper uses none; C / batch mean keeps the target's scale near 1, without which
     # phi learns no picture in a CPU budget (see README)

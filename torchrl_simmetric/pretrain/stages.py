@@ -68,6 +68,7 @@ def multi_step_stage(settings: MultiStepSettings, phi: nn.Module, psi: nn.Module
         base_scale=ms.base_scale,
         partners=_partners(ms),
         partner_rows=ms.partner_rows,
+        partner_loss=ms.partner_loss,
     )
     optimizers = {"encoder": torch.optim.Adam(loss.encoder_network_params.values(True, True), lr=float(ms.lr))}
     hooks = []
