@@ -16,6 +16,7 @@ from torchrl_simmetric.analysis import (
     exact_recursive_metric,
     fidelity_yardstick,
     summarise_yardstick,
+    yardstick_of,
 )
 from torchrl_simmetric.modules import CoordConvEncoder
 
@@ -153,7 +154,7 @@ def test_yardstick_report_carries_both_corridor_ratios():
     encoders = {"single_step": small_encoder(size, 0), "multi_step": small_encoder(size, 1)}
     env = {"grid_size": size, "num_obstacles": 4, "min_goal_dist": 4, "max_steps": 30}
     record = yardstick_report(
-        encoders, env, num_states=1, max_distance=3, cells_per_distance=1, corridor_phi={"ratio": 0.25}, progress=False
+        encoders, env, num_states=1, max_distance=3, cells_per_distance=1, corridor_phi={"ratio": 0.25}
     )
     assert record["corridor"]["phi"] == 0.25 and record["corridor"]["exact"] > 0
     assert record["corridor"]["exact_detail"]["num_states"] == 1 and len(record["ratio"]) == 3
@@ -222,3 +223,35 @@ def test_yardstick_probe_measures_on_schedule_against_one_reference_and_resumes(
     assert list(json.loads(path.read_text())["steps"]) == ["0", "3", "6", "7", "9"]
     with pytest.raises(ValueError, match="yardstick_every"):
         YardstickProbe(psi, phi, env, tmp_path / "other.json", every=0, total_steps=9, options=opts)
+
+
+def test_cached_reference_is_read_back_only_for_the_same_psi_states_and_settings(tmp_path, monkeypatch):
+    from torchrl_simmetric.analysis import probe
+    from torchrl_simmetric.analysis.probe import REFERENCE_FILE, cached_reference, yardstick_states
+
+    solves = []
+    real = probe.yardstick_reference
+    monkeypatch.setattr(probe, "yardstick_reference", lambda *a, **k: solves.append(k) or real(*a, **k))
+    size = 7
+    psi, phi = small_encoder(size, 0), small_encoder(size, 1)
+    env = {"grid_size": size, "num_obstacles": 4, "min_goal_dist": 4, "max_steps": 30}
+    obstacles, agent, goal = yardstick_states(env, 2, 3)
+    solve = {"max_distance": 5, "cells_per_distance": 2, "seed": 3, "gamma": 0.75, "action_reduction": "mean"}
+    path = tmp_path / REFERENCE_FILE
+
+    def fresh(encoder, **overrides):  # the whole yardstick, no file
+        raw = fidelity_yardstick(encoder, phi, obstacles, agent, goal, **{**solve, **overrides})
+        return summarise_yardstick(raw["exact_rel"], raw["phi_rel"], raw["psi_rel"])
+
+    def cached(encoder, **overrides):
+        raw = yardstick_of(cached_reference(path, encoder, obstacles, agent, goal, **{**solve, **overrides}), phi)
+        return summarise_yardstick(raw["exact_rel"], raw["phi_rel"], raw["psi_rel"])
+
+    assert cached(psi) == fresh(psi) and path.exists() and len(solves) == 1
+    assert cached(psi) == fresh(psi) and len(solves) == 1  # read back, not solved again
+    other = small_encoder(size, 2)  # another psi: solved afresh (and the file now holds it)
+    assert cached(other) == fresh(other) and len(solves) == 2
+    assert cached(other, cells_per_distance=1) == fresh(other, cells_per_distance=1) and len(solves) == 3
+    moved = (obstacles, agent.flip(0), goal)  # other states
+    raw = yardstick_of(cached_reference(path, other, *moved, **solve), phi)
+    assert len(solves) == 4 and raw["exact_rel"].shape == (2, 5)

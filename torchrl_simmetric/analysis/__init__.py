@@ -16,13 +16,14 @@ from torchrl_simmetric.analysis.exact_metric import (
     yardstick_reference,
 )
 from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, towards_share
-from torchrl_simmetric.analysis.probe import YardstickProbe, yardstick_hooks
+from torchrl_simmetric.analysis.probe import YardstickProbe, cached_reference, yardstick_hooks
 
 __all__ = [
     "YardstickProbe",
     "YardstickReference",
     "attention_by_distance",
     "attention_by_motion",
+    "cached_reference",
     "corridor_distances",
     "corridor_states",
     "egocentric_attention",

@@ -12,22 +12,32 @@ folder (kept across ``resume=true``) and is drawn as ``yardstick_steps.png`` by
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
+import torch
 import yaml
 from torch import nn
 
 from torchrl_simmetric.analysis.corridor import MAX_CLEAR_STATES, corridor_distances, corridor_states
-from torchrl_simmetric.analysis.exact_metric import summarise_yardstick, yardstick_of, yardstick_reference
+from torchrl_simmetric.analysis.exact_metric import (
+    YardstickReference,
+    summarise_yardstick,
+    yardstick_of,
+    yardstick_reference,
+)
 from torchrl_simmetric.envs import Nav2DEnv
-from torchrl_simmetric.utils import atomic_write_json
+from torchrl_simmetric.utils import atomic_save, atomic_write_json
 
 __all__ = [
     "HISTORY_FILE",
+    "REFERENCE_FILE",
     "YardstickProbe",
+    "cached_reference",
     "run_metric",
     "yardstick_hooks",
     "yardstick_max_distance",
@@ -36,6 +46,9 @@ __all__ = [
 
 #: The probe's history in a run folder.
 HISTORY_FILE = "yardstick_steps.json"
+#: The exact side of the yardstick, solved once per run and read back by the probe on resume
+#: and by the final analysis (:func:`cached_reference`).
+REFERENCE_FILE = "yardstick_reference.pt"
 
 
 def yardstick_states(env_kwargs: Mapping, num_states: int, seed: int):
@@ -50,6 +63,51 @@ def yardstick_max_distance(max_distance: int, grid_size: int) -> int:
     """The farthest L1 distance the yardstick takes on a ``grid_size`` grid: ``max_distance``,
     at most the grid's diameter."""
     return min(int(max_distance), 2 * (int(grid_size) - 1))
+
+
+def _digest(tensors) -> str:
+    """sha256 of the tensors' names, shapes, dtypes and bytes: equal exactly when they are."""
+    h = hashlib.sha256()
+    for name, t in tensors:
+        t = t.detach().cpu().contiguous().reshape(-1)
+        h.update(f"{name}:{tuple(t.shape)}:{t.dtype};".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def cached_reference(
+    path: str | Path | None,
+    base_encoder: nn.Module,
+    obstacles: torch.Tensor,
+    agent: torch.Tensor,
+    goal: torch.Tensor | None = None,
+    **solve,
+) -> YardstickReference:
+    """:func:`yardstick_reference` (``solve``: its keywords), read from ``path`` when the file
+    there was solved for the same psi (its weights, byte for byte), the same states and the same
+    settings; otherwise solved and written there (atomically). ``path=None``, or an
+    ``action_reduction`` that is not a name, solves without the file. The solve is the costly
+    part of the yardstick (~40 s per state on 20 x 20): the probe and the final analysis of a
+    run, and a second analysis of it, then share one."""
+    reduction = solve.get("action_reduction", "mean")
+    if path is None or not isinstance(reduction, str):
+        return yardstick_reference(base_encoder, obstacles, agent, goal, **solve)
+    path = Path(path)
+    states = [("obstacles", obstacles), ("agent", agent)] + ([] if goal is None else [("goal", goal)])
+    key = {
+        "psi": _digest(sorted(base_encoder.state_dict().items())),
+        "states": _digest(states),
+        "solve": json.dumps({k: solve[k] for k in sorted(solve)}),
+    }
+    if path.exists():
+        payload = torch.load(path, weights_only=True)
+        if payload.get("key") == key:
+            fields = payload["reference"]
+            fields["states"] = tuple(None if st is None else tuple(st) for st in fields["states"])
+            return YardstickReference(**fields)
+    reference = yardstick_reference(base_encoder, obstacles, agent, goal, **solve)
+    atomic_save({"key": key, "reference": dataclasses.asdict(reference)}, path)
+    return reference
 
 
 def run_metric(run_dir: Path) -> tuple[float, str]:
@@ -102,7 +160,8 @@ class YardstickProbe:
     def _setup(self) -> None:
         opts, size = self.options, int(self.env_kwargs["grid_size"])
         obstacles, agent, goal = yardstick_states(self.env_kwargs, int(opts["exact_states"]), int(opts["seed"]))
-        self._reference = yardstick_reference(
+        self._reference = cached_reference(
+            self.path.with_name(REFERENCE_FILE),
             self.base_encoder,
             obstacles,
             agent,

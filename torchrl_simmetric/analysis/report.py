@@ -26,7 +26,7 @@ import torch  # noqa: E402
 
 from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
-from torchrl_simmetric.analysis.exact_metric import fidelity_yardstick, summarise_yardstick  # noqa: E402
+from torchrl_simmetric.analysis.exact_metric import summarise_yardstick, yardstick_of  # noqa: E402
 from torchrl_simmetric.analysis.point_mass import (  # noqa: E402
     attention_by_motion,
     egocentric_attention,
@@ -35,6 +35,8 @@ from torchrl_simmetric.analysis.point_mass import (  # noqa: E402
 )
 from torchrl_simmetric.analysis.probe import (  # noqa: E402
     HISTORY_FILE,
+    REFERENCE_FILE,
+    cached_reference,
     run_metric,
     yardstick_max_distance,
     yardstick_states,
@@ -52,6 +54,7 @@ __all__ = [
     "attention_table",
     "main",
     "plot_yardstick_steps",
+    "print_yardstick",
     "yardstick_report",
     "yardstick_table",
 ]
@@ -213,20 +216,22 @@ def yardstick_report(
     action_reduction: str = "mean",
     seed: int = 123,
     corridor_phi: dict | None = None,
-    progress: bool = True,
+    reference_path: str | Path | None = None,
 ) -> dict:
     """The yardstick of phi's fidelity: its obstacle attention over that of the exact fixed
     point of eq. 2 on psi, both in units of a one-cell move of the agent
     (:func:`fidelity_yardstick`, :func:`summarise_yardstick`), in ``num_states`` random Nav2D
     states, beside Fig. 4's outside / blocking ratio of phi (``corridor_phi``, from
     :func:`corridor_distances`) and of the exact metric (:func:`exact_corridor_ratio`, up to 4
-    clear corridors). A few seconds per state on a 10 x 10 grid (2-core CPU)."""
+    clear corridors). A few seconds per state on a 10 x 10 grid (2-core CPU); with
+    ``reference_path``, the exact side is read from (or saved to) that file
+    (:func:`~torchrl_simmetric.analysis.probe.cached_reference`)."""
     started = time.perf_counter()
     psi, phi = encoders["single_step"], encoders["multi_step"]
     obstacles, agent, goal = yardstick_states(env_kwargs, num_states, seed)
-    raw = fidelity_yardstick(
+    reference = cached_reference(  # = fidelity_yardstick's solve, shared through the file
+        reference_path,
         psi,
-        phi,
         obstacles,
         agent,
         goal,
@@ -236,6 +241,7 @@ def yardstick_report(
         action_reduction=action_reduction,
         seed=seed,
     )
+    raw = yardstick_of(reference, phi)
     summary = summarise_yardstick(raw["exact_rel"], raw["phi_rel"], raw["psi_rel"])
     record = {
         "num_states": num_states,
@@ -254,8 +260,6 @@ def yardstick_report(
     record["corridor"] = _corridor_record(psi, env_kwargs, corridor_phi, num_states, gamma, action_reduction, seed)
     record["seconds"] = round(time.perf_counter() - started, 1)
     record["table"] = yardstick_table(summary, raw["num_cells"], raw["excluded"])
-    if progress:
-        _print_yardstick(record, summary)
     return record
 
 
@@ -281,7 +285,9 @@ def _corridor_record(psi, env_kwargs, corridor_phi, num_states, gamma, action_re
     return corridor
 
 
-def _print_yardstick(record: dict, summary: dict) -> None:
+def print_yardstick(record: dict) -> None:
+    """Print a :func:`yardstick_report` record: the table and the summary line."""
+
     def fmt(v, spec=".3g"):
         return "n/a" if v is None else format(v, spec)
 
@@ -294,10 +300,10 @@ def _print_yardstick(record: dict, summary: dict) -> None:
     )
     print(record["table"])
     print(
-        f"worst |log2(phi/exact)| over L1 1-6: {fmt(summary['worst_abs_log2'], '.3f')} (at L1 "
-        f"{summary['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
+        f"worst |log2(phi/exact)| over L1 1-6: {fmt(record['worst_abs_log2'], '.3f')} (at L1 "
+        f"{record['worst_distance']}; <= 1: within 2x everywhere) | corridor outside/blocking: phi "
         f"{fmt(corridor['phi'])}, exact {fmt(corridor['exact'])} | far/near (L1 6-8 / L1 1): phi "
-        f"{fmt(summary['phi_far_near'])} (target <= 0.1), exact {fmt(summary['exact_far_near'])} | "
+        f"{fmt(record['phi_far_near'])} (target <= 0.1), exact {fmt(record['exact_far_near'])} | "
         f"{record['seconds']} s"
     )
 
@@ -363,8 +369,10 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
             action_reduction=reduction,
             seed=int(opts["seed"]),
             corridor_phi=result.get("corridor", {}).get("multi_step"),
-            progress=progress,
+            reference_path=run_dir / REFERENCE_FILE,
         )
+        if progress:
+            print_yardstick(result["yardstick"])
     # The yardstick against phi's steps, where the run measured it (analysis.yardstick_every).
     if (run_dir / HISTORY_FILE).exists():
         history = json.loads((run_dir / HISTORY_FILE).read_text())
