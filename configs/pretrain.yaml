@@ -47,7 +47,8 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   reset_model_every: null   # latent_model: re-initialise P every N steps (null: never, the paper)
   partners:                 # extra pair terms, each with its weight (0: off, the paper), e.g.
     obstacle: 0.0           # multi_step.partners.obstacle=10: the state vs. the same state with one
-    move: 0.0               # more obstacle; move: vs. the agent one cell away (Nav2D)
+    obstacle_near: 0.0      # more obstacle (on a random free cell; obstacle_near: at L1 distance d from
+    move: 0.0               # the agent w.p. ~ 1/d); move: vs. the agent one cell away (Nav2D)
   partner_rows: null        # train the pair terms on the first N samples' partners only (null: all; cheaper steps)
   partner_loss: null        # the pair terms' error (null: distance_loss): mse | smooth_l1 | relative | log
   relative_floor: 1e-3      # distance_loss=relative|log: floor e, in units of the mean target

@@ -409,6 +409,37 @@ def test_nav2d_partners_and_walk():
     )
 
 
+def test_nav2d_obstacle_near_partner_draws_distance_d_with_probability_one_over_d():
+    """obstacle_near: one more obstacle on a free cell (not the agent's), at L1 distance d from
+    the agent with probability proportional to 1 / d over the distances that have a free cell,
+    every free cell at that distance equally likely: checked against counts of 20,000 draws."""
+    _, td = _nav2d_states(1, seed=3)
+    n = 20_000
+    obstacles = (td["observation"][:, 0] > 0).expand(n, 6, 6)
+    agent = td["achieved_goal"].expand(n, 2)
+    records = _records(td.expand(n).clone(), torch.zeros(n, dtype=torch.int64))
+    torch.manual_seed(1)
+    near = Nav2DDecoder(None, partners=("obstacle_near",))(records)["partners", "obstacle_near", "observation"]
+    added = (near[:, 0] > 0) & ~obstacles
+    assert torch.equal(added.flatten(1).sum(-1), torch.ones(n, dtype=torch.int64))  # exactly one, on a free cell
+    cell = added.flatten(1).float().argmax(-1)
+    dist = (torch.stack((cell // 6, cell % 6), -1) - agent).abs().sum(-1)
+    # the expectation, from the map: free cells per distance (the agent's own cell is not free)
+    r, c = torch.meshgrid(torch.arange(6), torch.arange(6), indexing="ij")
+    cell_dist = ((r - agent[0, 0]).abs() + (c - agent[0, 1]).abs()).flatten()
+    free = ~obstacles[0].flatten()
+    free[agent[0, 0] * 6 + agent[0, 1]] = False
+    ds = sorted({int(d) for d in cell_dist[free]})
+    expected = torch.tensor([1.0 / d for d in ds])
+    expected /= expected.sum()
+    observed = torch.tensor([float((dist == d).float().mean()) for d in ds])
+    assert torch.allclose(observed, expected, atol=0.015), (observed, expected)
+    for d in ds:  # within one distance, every free cell about equally often
+        cells = (cell_dist == d) & free
+        counts = torch.bincount(cell[dist == d], minlength=36)[cells].float()
+        assert counts.min() > 0.75 * counts.mean()
+
+
 def test_coupled_walk_trains_only_pairs_that_share_a_sequence():
     """With ("walk", "action") in the batch, a batch may hold several walks: pairs walked by
     different sequences are left out of loss_metric (their target would not be eq. 2's)."""

@@ -395,7 +395,8 @@ def load_dataset(
             walk of ``n`` steps (``targets="coupled_walk"``), by ``walk_groups`` action
             sequences per batch.
         partners: kinds of partner states to draw per sample (Nav2D: ``"obstacle"``,
-            ``"move"``), under ``("partners", kind)`` (``RecursiveMetricLoss(partners=...)``).
+            ``"obstacle_near"``, ``"move"``: :data:`~torchrl_simmetric.data.nav2d_codec.PARTNER_KINDS`),
+            under ``("partners", kind)`` (``RecursiveMetricLoss(partners=...)``).
 
     Examples:
         >>> rb = load_dataset("outputs/datasets/nav2d", batch_size=128)  # doctest: +SKIP

@@ -18,8 +18,10 @@ from torchrl_simmetric.envs.nav2d import Nav2DEnv
 __all__ = ["Nav2DCodec", "Nav2DDecoder", "PARTNER_KINDS", "goal_reached", "sparse_goal_reward"]
 
 #: Partner states the decoder can draw for each sample (``partners=``): the same state with
-#: one more obstacle on a random free cell, or with the agent moved one cell by a random action.
-PARTNER_KINDS = ("obstacle", "move")
+#: one more obstacle on a random free cell (``obstacle``: every free cell equally likely;
+#: ``obstacle_near``: L1 distance d from the agent with probability proportional to 1 / d, then
+#: a free cell at that distance), or with the agent moved one cell by a random action (``move``).
+PARTNER_KINDS = ("obstacle", "obstacle_near", "move")
 
 
 def _cell_dtype(grid_size: int) -> torch.dtype:
@@ -189,13 +191,19 @@ class Nav2DDecoder(Transform):
             moves[moves.sum(-1) == 0] = 1.0
             pick = torch.multinomial(moves, 1).squeeze(-1)
             return obstacles, cells[torch.arange(n, device=agent.device), pick]
-        # kind == "obstacle": one more obstacle on a uniformly random free cell (not the agent's or goal's)
+        # "obstacle": one more obstacle on a uniformly random free cell (not the agent's or goal's)
         free = ~obstacles.reshape(n, -1)
         rows = torch.arange(n, device=agent.device)
         free[rows, agent[:, 0] * width + agent[:, 1]] = False
         if goal is not None:
             free[rows, goal[:, 0] * width + goal[:, 1]] = False
         weights = free.float()
+        if kind == "obstacle_near":  # distance d w.p. ~ 1 / d (among those with a free cell), then a cell
+            r, c = torch.meshgrid(torch.arange(height), torch.arange(width), indexing="ij")
+            cells = torch.stack((r.reshape(-1), c.reshape(-1)), -1).to(agent.device)
+            dist = (cells.unsqueeze(0) - agent.unsqueeze(1)).abs().sum(-1)  # [n, H * W]
+            per_distance = torch.zeros(n, height + width, device=agent.device).scatter_add_(1, dist, weights)
+            weights = weights / (dist.clamp_min(1) * per_distance.gather(1, dist).clamp_min(1))
         weights[weights.sum(-1) == 0] = 1.0  # a full map: nothing to add (never in practice)
         cell = torch.multinomial(weights, 1).squeeze(-1)
         added = obstacles.reshape(n, -1).clone()

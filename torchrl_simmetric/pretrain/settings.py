@@ -96,8 +96,9 @@ class MultiStepSettings:
     init: str = "torch"
     reset_model_every: int | None = None  # latent_model: re-initialise P every N steps (None: never, the paper)
     # Extra pair terms, each with its weight (0: off, the paper): obstacle: the state vs. the
-    # same state with one more obstacle; move: vs. the agent one cell away (Nav2D).
-    partners: Mapping[str, float] = field(default_factory=lambda: {"obstacle": 0.0, "move": 0.0})
+    # same state with one more obstacle (obstacle_near: at L1 distance d w.p. ~ 1/d); move: vs.
+    # the agent one cell away (Nav2D).
+    partners: Mapping[str, float] = field(default_factory=lambda: {"obstacle": 0.0, "obstacle_near": 0.0, "move": 0.0})
     partner_rows: int | None = None  # train the pair terms on the first N samples' partners only (None: all)
     partner_loss: str | None = None  # the pair terms' error: mse | smooth_l1 | relative | log (None: distance_loss)
     relative_floor: float = 1e-3  # distance_loss=relative|log: floor e, in units of the mean target
