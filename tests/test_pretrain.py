@@ -219,6 +219,12 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
             "multi_step.init=small",
         ],
         ["multi_step.targets=same_action", "multi_step.init=psi"],
+        [
+            "multi_step.targets=successors",
+            "multi_step.partners.obstacle_near=0.1",
+            "multi_step.partners.move=0.1",
+            "multi_step.partner_loss=log",
+        ],
         ["objective=fidelity"],
     ],
 )
@@ -237,9 +243,9 @@ def test_target_modes_train_from_the_dataset(tmp_path, dataset, overrides):
     )
     ms = summary["multi_step"]
     assert ms["steps"] == 5 and "loss_forward" not in ms
-    for name in ("obstacle", "move"):
-        if f"partners.{name}" in " ".join(overrides):
-            assert ms[f"loss_{name}_pairs"] >= 0 and ms[f"{name}_target_distance"] > 0
+    named = [o.split("=")[0].rsplit(".", 1)[-1] for o in overrides if o.startswith("multi_step.partners.")]
+    for name in named:
+        assert ms[f"loss_{name}_pairs"] >= 0 and ms[f"{name}_target_distance"] > 0
 
 
 def test_forward_model_reset_hook(dataset, tmp_path):
