@@ -7,7 +7,8 @@ defaults:
   - env: nav2d
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
   - objective: ${env}   # phi's objective: nav2d -> fidelity, point_mass -> paper (configs/objective/);
-                        # objective=paper | fidelity names one (fidelity: Nav2D only)
+                        # objective=paper | fidelity | fidelity_mse names one (fidelity*: Nav2D only;
+                        # fidelity_mse: the Nav2D default before session 20)
   - preset: default
   - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 

@@ -31,6 +31,7 @@ def assert_sets(cfg, block):
         ((), "fidelity"),
         (("env=point_mass",), "paper"),
         (("objective=paper",), "paper"),
+        (("objective=fidelity_mse",), "fidelity_mse"),  # the default before session 20, by name
         (("env=point_mass", "objective=paper"), "paper"),
         (("preset=cpu",), "fidelity"),
         (("preset=point_mass_cpu",), "paper"),  # the preset switches the env inside its own defaults

@@ -9,5 +9,7 @@ multi_step:
   init: torch               # the paper does not say; PyTorch's default, as this project used before
   partners:
     obstacle: 0.0
+    obstacle_near: 0.0
     move: 0.0
   partner_rows: null
+  partner_loss: null
