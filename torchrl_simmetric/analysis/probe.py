@@ -25,6 +25,7 @@ from torch import nn
 
 from torchrl_simmetric.analysis.corridor import MAX_CLEAR_STATES, corridor_distances, corridor_states
 from torchrl_simmetric.analysis.exact_metric import (
+    YARDSTICK_TOL,
     YardstickReference,
     summarise_yardstick,
     yardstick_of,
@@ -49,6 +50,8 @@ HISTORY_FILE = "yardstick_steps.json"
 #: The exact side of the yardstick, solved once per run and read back by the probe on resume
 #: and by the final analysis (:func:`cached_reference`).
 REFERENCE_FILE = "yardstick_reference.pt"
+#: Bump when what :func:`yardstick_reference` computes changes: older files are then solved again.
+REFERENCE_FORMAT = 1
 
 
 def yardstick_states(env_kwargs: Mapping, num_states: int, seed: int):
@@ -95,6 +98,8 @@ def cached_reference(
     path = Path(path)
     states = [("obstacles", obstacles), ("agent", agent)] + ([] if goal is None else [("goal", goal)])
     key = {
+        "format": REFERENCE_FORMAT,
+        "tol": YARDSTICK_TOL,
         "psi": _digest(sorted(base_encoder.state_dict().items())),
         "states": _digest(states),
         "solve": json.dumps({k: solve[k] for k in sorted(solve)}),
