@@ -1,6 +1,7 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default (Nav2D: objective=fidelity, 600 phi steps) took 86 min in fp32 on one shared thread of an AMD EPYC;
+# The default (Nav2D: objective=fidelity, 600 phi steps) took 86 min in fp32 on one shared thread of an AMD EPYC
+# (session 17, with the objective now named fidelity_mse; today's costs the same per step);
 # with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU. preset=paper: the paper's budget.
 defaults:
   - _self_
