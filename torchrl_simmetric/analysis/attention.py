@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from torchrl_simmetric.envs.grid import render_observation
+from torchrl_simmetric.envs.grid import l1_distance_map, render_observation
 from torchrl_simmetric.modules.io import latent_spread
 
 __all__ = ["encode", "latent_spread", "obstacle_attention", "attention_by_distance"]
@@ -75,10 +75,7 @@ def attention_by_distance(
     """Mean attention over states and cells at each L1 distance ``d`` from the agent:
     ``[max_distance + 1]`` (NaN where no cell lies at that distance; index 0 is the agent)."""
     n, height, width = attention.shape
-    rows = torch.arange(height).view(1, height, 1)
-    cols = torch.arange(width).view(1, 1, width)
-    agent = agent.cpu()
-    dist = (rows - agent[:, 0].view(-1, 1, 1)).abs() + (cols - agent[:, 1].view(-1, 1, 1)).abs()
+    dist = l1_distance_map(agent.cpu(), height, width)
     max_distance = int(dist.max()) if max_distance is None else max_distance
     out = torch.full((max_distance + 1,), float("nan"))
     for d in range(max_distance + 1):

@@ -12,7 +12,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.transforms import Transform
 
-from torchrl_simmetric.envs.grid import NUM_ACTIONS, move, neighbour_cells, render_observation
+from torchrl_simmetric.envs.grid import NUM_ACTIONS, l1_distance_map, move, neighbour_cells, render_observation
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
 
 __all__ = ["Nav2DCodec", "Nav2DDecoder", "PARTNER_KINDS", "goal_reached", "sparse_goal_reward"]
@@ -199,9 +199,7 @@ class Nav2DDecoder(Transform):
             free[rows, goal[:, 0] * width + goal[:, 1]] = False
         weights = free.float()
         if kind == "obstacle_near":  # distance d w.p. ~ 1 / d (among those with a free cell), then a cell
-            r, c = torch.meshgrid(torch.arange(height), torch.arange(width), indexing="ij")
-            cells = torch.stack((r.reshape(-1), c.reshape(-1)), -1).to(agent.device)
-            dist = (cells.unsqueeze(0) - agent.unsqueeze(1)).abs().sum(-1)  # [n, H * W]
+            dist = l1_distance_map(agent, height, width).reshape(n, -1)
             per_distance = torch.zeros(n, height + width, device=agent.device).scatter_add_(1, dist, weights)
             weights = weights / (dist.clamp_min(1) * per_distance.gather(1, dist).clamp_min(1))
         weights[weights.sum(-1) == 0] = 1.0  # a full map: nothing to add (never in practice)

@@ -17,6 +17,13 @@ NUM_ACTIONS = len(ACTION_DELTAS)
 MAX_GRID_SIZE = 62
 
 
+def l1_distance_map(agent: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """int64 ``[N, H, W]``: every cell's L1 distance from ``agent`` ``[N, 2]`` (on its device)."""
+    rows = torch.arange(height, device=agent.device).view(1, height, 1)
+    cols = torch.arange(width, device=agent.device).view(1, 1, width)
+    return (rows - agent[:, :1, None]).abs() + (cols - agent[:, 1:, None]).abs()
+
+
 def unreachable_distance(height: int, width: int) -> int:
     """The distance given to cells with no path to the source."""
     return height * width
