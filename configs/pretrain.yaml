@@ -27,6 +27,8 @@ single_step:                # psi + inverse model ID, eq. 5
                             # ~0.98 after a plateau of ~1,100 steps at this lr
   lr: 2e-4                  # paper: 2e-4
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
+  stop_accuracy: null       # end the stage once the inverse model's accuracy over a logging window
+                            # (log_every steps) reaches this, e.g. 0.97; null: all steps (the paper)
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
                             # and train only phi, e.g. to compare multi-step variants on one psi
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1

@@ -49,7 +49,8 @@ def main(cfg: DictConfig) -> None:
     summary = pretrain_and_analyse(cfg)
     ss, ms = summary["single_step"], summary["multi_step"]
     print(
-        f"single-step: accuracy {ss.get('accuracy', float('nan')):.3f} after {ss['steps']} steps; "
+        f"single-step: accuracy {ss.get('accuracy', float('nan')):.3f} after {ss['steps']} steps"
+        f"{' (stop_accuracy reached)' if ss.get('stopped_early') else ''}; "
         f"multi-step: loss_metric {ms.get('loss_metric', float('nan')):.4g} after {ms['steps']} steps; "
         f"{summary['wall_s']:.0f} s"
     )

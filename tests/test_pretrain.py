@@ -153,6 +153,7 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
         ("autocast=bfloat16", "autocast must be one of auto, bf16"),
         ("multi_step.targets=model", "multi_step.targets must be one of"),
         ("multi_step.init=copy", "multi_step.init must be one of fresh, torch, psi, small"),
+        ("single_step.stop_accuracy=1.5", "single_step.stop_accuracy must lie in"),
     ]:
         with pytest.raises(ValueError, match=match):
             run_pretraining_from_config(config(override, f"out_dir={out}"))
@@ -201,6 +202,68 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
     saved = torch.load(path, weights_only=False)
     assert saved["step"] == 5 and torch.isfinite(saved["loss_module"]["w"]).all()
     assert not torch.isfinite(module.w).all()  # the NaN did reach the parameters: the checkpoint is what is left
+
+
+def test_a_stop_condition_ends_the_stage_at_its_first_window_and_resume_trains_no_further(tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_simmetric.pretrain.loop import Stage, train_stage
+
+    def stage(total):
+        module = _Quadratic()
+        sgd = torch.optim.SGD(module.parameters(), lr=0.01)
+        sample = lambda: TensorDict(x=torch.ones(3))  # noqa: E731
+        return Stage("toy", module, {"sgd": sgd}, sample, total, stop_when=lambda m: m["loss_a"] < 1.5)
+
+    # Independently: w_t = 0.98 w_{t-1} - 0.01 (the gradient of w^2 + |w| is 2w + 1), w_0 = 1;
+    # step t logs loss_a = 3 w_{t-1}^2, and each window averages 5 steps.
+    w, losses = 1.0, []
+    for _ in range(200):
+        losses.append(3 * w * w)
+        w = 0.98 * w - 0.01
+    expected = next(end for end in range(5, 201, 5) if sum(losses[end - 5 : end]) / 5 < 1.5)
+    assert 5 < expected < 200
+
+    first = stage(200)
+    record = train_stage(
+        first,
+        device=torch.device("cpu"),
+        checkpoint_path=tmp_path / "toy.pt",
+        log_every=5,
+        checkpoint_every=1000,
+        progress=False,
+    )
+    assert record["steps"] == expected and record["stopped_early"] is True
+    assert torch.load(tmp_path / "toy.pt", weights_only=False)["step"] == expected  # checkpointed where it stopped
+    again = stage(400)
+    resumed = train_stage(
+        again,
+        device=torch.device("cpu"),
+        checkpoint_path=tmp_path / "toy.pt",
+        log_every=5,
+        checkpoint_every=1000,
+        progress=False,
+        resume=True,
+    )
+    assert resumed["steps"] == expected and resumed["stopped_early"] is True
+    assert torch.equal(again.loss_module.w, first.loss_module.w)  # restored, not trained further
+
+
+def test_stop_accuracy_ends_psi_early(tmp_path, dataset):
+    """single_step.stop_accuracy reaches the psi stage: any accuracy >= 0.01 stops it at its first window."""
+    summary = run_pretraining_from_config(
+        config(
+            f"dataset={dataset}",
+            "single_step.steps=50",
+            "single_step.stop_accuracy=0.01",
+            "multi_step.steps=2",
+            "analysis.enabled=false",
+            f"out_dir={tmp_path / 'r'}",
+        )
+    )
+    ss = summary["single_step"]
+    assert ss["steps"] == 5 and ss["stopped_early"] is True and ss["accuracy"] >= 0.01
+    assert summary["multi_step"]["steps"] == 2
 
 
 @pytest.mark.parametrize(

@@ -174,7 +174,11 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         frames_per_batch=int(cfg.frames_per_batch),
     )
     single_step = SingleStepSettings(
-        steps=int(ss.steps), lr=float(ss.lr), forward_coef=float(ss.forward_coef), from_run=ss.from_run
+        steps=int(ss.steps),
+        lr=float(ss.lr),
+        forward_coef=float(ss.forward_coef),
+        stop_accuracy=ss.get("stop_accuracy"),
+        from_run=ss.from_run,
     )
     multi_step = MultiStepSettings(
         steps=int(ms.steps),

@@ -43,6 +43,10 @@ class Stage:
             optimisers.
         hooks: callables ``hook(step)`` run after each step (after the updater), e.g. a
             periodic re-initialisation of a model.
+        stop_when: optional ``stop_when(metrics) -> bool``, asked with each logging window's
+            metrics (the means :func:`train_stage` logs); when true the stage ends there, before
+            ``total_steps``, with a checkpoint of that step (e.g. psi once its inverse model is
+            accurate: ``single_step.stop_accuracy``).
     """
 
     name: str
@@ -52,21 +56,24 @@ class Stage:
     total_steps: int
     updater: object | None = None
     hooks: list[Callable[[int], None]] = field(default_factory=list)
+    stop_when: Callable[[dict[str, float]], bool] | None = None
 
 
-def _checkpoint(stage: Stage, step: int, metrics: dict) -> dict:
+def _checkpoint(stage: Stage, step: int, metrics: dict, stopped: bool = False) -> dict:
     return {
         "stage": stage.name,
         "step": step,
+        "stopped": stopped,
         "loss_module": stage.loss_module.state_dict(),
         "optimizers": {k: opt.state_dict() for k, opt in stage.optimizers.items()},
         "metrics": metrics,
     }
 
 
-def _resume(stage: Stage, checkpoint_path: Path) -> tuple[int, dict[str, float]]:
+def _resume(stage: Stage, checkpoint_path: Path) -> tuple[int, dict[str, float], bool]:
     """Restore ``stage``'s loss module, optimisers and the RNG states from its checkpoint;
-    returns the checkpointed step and metrics."""
+    returns the checkpointed step and metrics, and whether the stage had stopped there
+    (``stop_when``)."""
     state = load_checkpoint(checkpoint_path)  # the RNG states are restored with it
     if state.get("stage") != stage.name:
         raise RuntimeError(
@@ -76,7 +83,7 @@ def _resume(stage: Stage, checkpoint_path: Path) -> tuple[int, dict[str, float]]
     stage.loss_module.load_state_dict(state["loss_module"])
     for key, opt in stage.optimizers.items():
         opt.load_state_dict(state["optimizers"][key])
-    return int(state["step"]), dict(state["metrics"])
+    return int(state["step"]), dict(state["metrics"]), bool(state.get("stopped", False))
 
 
 class _LossRecord:
@@ -183,6 +190,10 @@ def train_stage(
 
     The single-step stage runs the same loop with eq. 5 and no target.
 
+    A ``stage.stop_when`` that holds for a logging window's metrics ends the stage at that step
+    (checkpointed, and ``"stopped_early": True`` in the returned record); a resumed stage that
+    had stopped trains no further.
+
     With ``resume`` and an existing checkpoint, the loss module, optimisers and RNG state are
     restored and training continues from the checkpointed step, so an interrupted run and an
     uninterrupted one take the same gradient steps.
@@ -192,7 +203,11 @@ def train_stage(
     losses are only read back from the device then), and no checkpoint is written after it.
     """
     checkpoint_path = Path(checkpoint_path)
-    start_step, metrics = _resume(stage, checkpoint_path) if resume and checkpoint_path.exists() else (0, {})
+    start_step, metrics, stopped = (
+        _resume(stage, checkpoint_path) if resume and checkpoint_path.exists() else (0, {}, False)
+    )
+    if stopped:  # it ended there on its stop condition: nothing left to train
+        return {"steps": start_step, **metrics, "stopped_early": True}
     bar = tqdm(
         total=stage.total_steps,
         initial=start_step,
@@ -216,11 +231,14 @@ def train_stage(
                 record.check_finite(stage.name, checkpoint_path, last_saved)
                 metrics = record.metrics()
                 _log(logger, stage, metrics, step, bar)
-            if step % checkpoint_every == 0 or step == stage.total_steps:
+                stopped = stage.stop_when is not None and bool(stage.stop_when(metrics))
+            if stopped or step % checkpoint_every == 0 or step == stage.total_steps:
                 record.check_finite(stage.name, checkpoint_path, last_saved)  # only finite losses are saved
-                save_checkpoint(checkpoint_path, _checkpoint(stage, step, metrics))
+                save_checkpoint(checkpoint_path, _checkpoint(stage, step, metrics, stopped))
                 last_saved = step
             bar.update(1)
+            if stopped:
+                break
     finally:
         bar.close()
-    return {"steps": step, **metrics}
+    return {"steps": step, **metrics, **({"stopped_early": True} if stopped else {})}

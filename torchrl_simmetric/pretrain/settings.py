@@ -48,18 +48,29 @@ class SingleStepSettings:
         Traceback (most recent call last):
         ...
         ValueError: single_step.steps must be >= 1 and single_step.lr > 0, got 0 and 0.0002.
+        >>> SingleStepSettings(stop_accuracy=97)
+        Traceback (most recent call last):
+        ...
+        ValueError: single_step.stop_accuracy must lie in (0, 1] or be null (never stop early), got 97.
     """
 
     steps: int = 1_800  # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to ~0.98 after a
     # plateau of ~1,100 steps at this lr
     lr: float = 2e-4  # paper: 2e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
+    # End the stage early once the inverse model's accuracy over a logging window reaches this
+    # (None: train all ``steps``, the paper).
+    stop_accuracy: float | None = None
     # A finished run folder: reuse its psi (and its dataset when there is no dataset) and train
     # only phi, e.g. to compare multi-step variants on one psi.
     from_run: str | None = None
 
     def __post_init__(self) -> None:
         _check_budget("single_step", self.steps, self.lr)
+        if self.stop_accuracy is not None and not 0 < float(self.stop_accuracy) <= 1:
+            raise ValueError(
+                f"single_step.stop_accuracy must lie in (0, 1] or be null (never stop early), got {self.stop_accuracy}."
+            )
 
 
 @dataclass(kw_only=True)

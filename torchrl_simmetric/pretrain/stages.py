@@ -24,7 +24,11 @@ def single_step_stage(settings: SingleStepSettings, psi: nn.Module, num_actions:
     forward = ForwardModel(psi.latent_dim, num_actions).to(device) if coef > 0 else None
     loss = InverseDynamicsLoss(psi, head, forward_model=forward, forward_coef=coef)
     optimizers = {"adam": torch.optim.Adam(loss.parameters(), lr=float(settings.lr))}
-    return Stage("single_step", loss, optimizers, sample, int(settings.steps))
+    stop_when = None
+    if settings.stop_accuracy is not None:
+        threshold = float(settings.stop_accuracy)
+        stop_when = lambda metrics: metrics.get("accuracy", 0.0) >= threshold  # noqa: E731
+    return Stage("single_step", loss, optimizers, sample, int(settings.steps), stop_when=stop_when)
 
 
 def multi_step_data(settings: MultiStepSettings) -> dict[str, Any]:
