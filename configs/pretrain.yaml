@@ -1,7 +1,7 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default (Nav2D: objective=fidelity, 600 phi steps) took 86 min in fp32 on one shared thread of an AMD EPYC
-# (session 17, with the objective now named fidelity_mse; today's costs the same per step);
+# The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 300 phi steps) took 18 min 48 s
+# in all on an idle 2-core AMD EPYC in fp32 (session 21: psi 850 steps 548 s, phi 465 s; README "Fidelity");
 # with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU. preset=paper: the paper's budget.
 defaults:
   - _self_
@@ -24,15 +24,16 @@ frames_per_batch: 32_768
 batch_size: 128             # paper: 128
 single_step:                # psi + inverse model ID, eq. 5
   steps: 1_800              # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to
-                            # ~0.98 after a plateau of ~1,100 steps at this lr
+                            # ~0.98 after a plateau of ~1,100 steps at this lr (stop_accuracy ends it there)
   lr: 2e-4                  # paper: 2e-4
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
-  stop_accuracy: null       # end the stage once the inverse model's accuracy over a logging window
-                            # (log_every steps) reaches this, e.g. 0.97; null: all steps (the paper)
+  stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
+                            # window (log_every steps) reaches this (Nav2D 20 x 20: ~850-1,000 steps);
+                            # null: all steps (the paper; preset=paper)
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
                             # and train only phi, e.g. to compare multi-step variants on one psi
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
-  steps: 2_300              # paper: 500_000 (preset=paper); objective=fidelity (the Nav2D default) sets 600
+  steps: 2_300              # paper: 500_000 (preset=paper); objective=fidelity (the Nav2D default) sets 300
   lr: 1e-4                  # paper: 1e-4
   tau: 0.005                # paper: 0.005 (SoftUpdate)
   gamma: 0.75               # paper: 0.75

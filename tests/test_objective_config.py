@@ -44,3 +44,9 @@ def test_the_objective_follows_the_env_unless_named(overrides, expected):
 def test_a_preset_budget_still_wins_over_the_objective_budget():
     assert pretrain_cfg("preset=paper").multi_step.steps == 500_000
     assert pretrain_cfg("preset=paper", "env=point_mass").multi_step.steps == 500_000
+
+
+def test_psi_stops_early_by_default_and_runs_all_steps_at_the_papers_budget():
+    assert pretrain_cfg().single_step.stop_accuracy == 0.97
+    assert pretrain_cfg("preset=paper").single_step.stop_accuracy is None
+    assert pretrain_cfg("preset=point_mass_paper").single_step.stop_accuracy is None

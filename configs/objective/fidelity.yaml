@@ -9,8 +9,9 @@
 # objective=fidelity_mse is the previous default (mse pairs on uniform cells, weight 10).
 #   python recipes/pretrain.py objective=fidelity
 multi_step:
-  steps: 600                # deviation: 2,300 with objective=paper (a step costs ~2-2.6x: 600 take about
-                            # the time of 1,500 paper steps; paper: 500,000, preset=paper)
+  steps: 300                # deviation: 2,300 with objective=paper (a step costs ~2-2.6x); 600 (session 20)
+                            # measured no closer to the exact metric than 300 (README "Fidelity"); paper:
+                            # 500,000, preset=paper
   targets: successors       # deviation: paper latent_model
   lr: 1e-3                  # deviation: paper 1e-4
   tau: 0.05                 # deviation: paper 0.005

@@ -5,6 +5,7 @@
 num_transitions: 1_000_000
 single_step:
   steps: 500_000
+  stop_accuracy: null       # all steps, as the paper
 multi_step:
   steps: 500_000
   base_scale: none

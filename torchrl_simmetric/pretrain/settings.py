@@ -58,9 +58,9 @@ class SingleStepSettings:
     # plateau of ~1,100 steps at this lr
     lr: float = 2e-4  # paper: 2e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
-    # End the stage early once the inverse model's accuracy over a logging window reaches this
-    # (None: train all ``steps``, the paper).
-    stop_accuracy: float | None = None
+    # deviation: end the stage early once the inverse model's accuracy over a logging window
+    # reaches this (None: train all ``steps``, the paper)
+    stop_accuracy: float | None = 0.97
     # A finished run folder: reuse its psi (and its dataset when there is no dataset) and train
     # only phi, e.g. to compare multi-step variants on one psi.
     from_run: str | None = None
