@@ -224,27 +224,18 @@ def test_a_stop_condition_ends_the_stage_at_its_first_window_and_resume_trains_n
     expected = next(end for end in range(5, 201, 5) if sum(losses[end - 5 : end]) / 5 < 1.5)
     assert 5 < expected < 200
 
+    def train(stage_, **kwargs):
+        cpu = torch.device("cpu")
+        return train_stage(
+            stage_, device=cpu, checkpoint_path=tmp_path / "toy.pt", log_every=5, checkpoint_every=1000, **kwargs
+        )
+
     first = stage(200)
-    record = train_stage(
-        first,
-        device=torch.device("cpu"),
-        checkpoint_path=tmp_path / "toy.pt",
-        log_every=5,
-        checkpoint_every=1000,
-        progress=False,
-    )
+    record = train(first, progress=False)
     assert record["steps"] == expected and record["stopped_early"] is True
     assert torch.load(tmp_path / "toy.pt", weights_only=False)["step"] == expected  # checkpointed where it stopped
     again = stage(400)
-    resumed = train_stage(
-        again,
-        device=torch.device("cpu"),
-        checkpoint_path=tmp_path / "toy.pt",
-        log_every=5,
-        checkpoint_every=1000,
-        progress=False,
-        resume=True,
-    )
+    resumed = train(again, progress=False, resume=True)
     assert resumed["steps"] == expected and resumed["stopped_early"] is True
     assert torch.equal(again.loss_module.w, first.loss_module.w)  # restored, not trained further
 
