@@ -28,7 +28,7 @@ single_step:                # psi + inverse model ID, eq. 5
   lr: 2e-4                  # paper: 2e-4
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
   stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
-                            # window (log_every steps) reaches this (Nav2D 20 x 20: ~850-1,000 steps);
+                            # window (log_every steps) reaches this (Nav2D 20 x 20: 850 and 1,400 steps, seeds 0-1);
                             # null: all steps (the paper; preset=paper)
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
                             # and train only phi, e.g. to compare multi-step variants on one psi
