@@ -23,13 +23,14 @@ frames_per_batch: 32_768
 
 batch_size: 128             # paper: 128
 single_step:                # psi + inverse model ID, eq. 5
-  steps: 1_800              # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to
-                            # ~0.98 after a plateau of ~1,100 steps at this lr (stop_accuracy ends it there)
-  lr: 2e-4                  # paper: 2e-4
+  steps: 1_800              # paper: 500_000 (preset=paper); a cap: accuracy jumps from 0.25 to ~0.98
+                            # after a plateau at chance, and stop_accuracy ends the stage there
+  lr: 5e-4                  # deviation: paper 2e-4 (preset=paper). Nav2D 20 x 20, seeds 0-2: the plateau
+                            # lasted 550-600 steps at 5e-4 (psi stopped at 850-900) against 650 to over
+                            # 1,400 at 2e-4 (stopped at 850, 1,400, not by 1,800); README "Fidelity"
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
   stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
-                            # window (log_every steps) reaches this (Nav2D 20 x 20: 850 and 1,400 steps, seeds 0-1);
-                            # null: all steps (the paper; preset=paper)
+                            # window (log_every steps) reaches this; null: all steps (the paper; preset=paper)
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
                             # and train only phi, e.g. to compare multi-step variants on one psi
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1

@@ -50,3 +50,9 @@ def test_psi_stops_early_by_default_and_runs_all_steps_at_the_papers_budget():
     assert pretrain_cfg().single_step.stop_accuracy == 0.97
     assert pretrain_cfg("preset=paper").single_step.stop_accuracy is None
     assert pretrain_cfg("preset=point_mass_paper").single_step.stop_accuracy is None
+
+
+def test_psi_learns_at_the_measured_rate_by_default_and_at_the_papers_in_its_presets():
+    assert pretrain_cfg().single_step.lr == pretrain_cfg("env=point_mass").single_step.lr == 5e-4
+    assert pretrain_cfg("preset=paper").single_step.lr == 2e-4
+    assert pretrain_cfg("preset=point_mass_paper").single_step.lr == 2e-4

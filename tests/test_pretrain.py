@@ -342,3 +342,35 @@ def test_data_init_of_psi_is_run_and_recorded(tmp_path, dataset):
     a = load_encoder(tmp_path / "a", "single_step").state_dict()
     b = load_encoder(tmp_path / "b", "single_step").state_dict()
     assert not all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_from_run_trains_phi_on_the_data_psi_was_trained_on(tmp_path, dataset):
+    """A psi run given dataset=... is followed there by single_step.from_run (no new collection);
+    a run that names no dataset is refused before any folder is made, naming dataset=."""
+    psi_run = tmp_path / "psi"
+    first = run_pretraining_from_config(
+        config(
+            f"dataset={dataset}",
+            "single_step.steps=2",
+            "multi_step.steps=1",
+            "analysis.enabled=false",
+            f"out_dir={psi_run}",
+        )
+    )
+    assert Path(first["single_step"]["dataset"]) == Path(dataset).resolve()
+    phi_run = tmp_path / "phi"
+    second = run_pretraining_from_config(
+        config(f"single_step.from_run={psi_run}", "multi_step.steps=2", "analysis.enabled=false", f"out_dir={phi_run}")
+    )
+    assert Path(second["dataset"]).resolve() == Path(dataset).resolve()
+    assert not (phi_run / "dataset").exists() and second["multi_step"]["steps"] == 2
+    psi_a = load_encoder(psi_run, "single_step").state_dict()
+    psi_b = load_encoder(phi_run, "single_step").state_dict()
+    assert all(torch.equal(psi_a[k], psi_b[k]) for k in psi_a)
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    with pytest.raises(FileNotFoundError, match="dataset=<folder>"):
+        run_pretraining_from_config(
+            config(f"single_step.from_run={bare}", "analysis.enabled=false", f"out_dir={tmp_path / 'never'}")
+        )
+    assert not (tmp_path / "never").exists()

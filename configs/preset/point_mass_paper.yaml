@@ -9,6 +9,7 @@ num_transitions: 1_000_000
 num_envs: 256
 single_step:
   steps: 500_000
+  lr: 2e-4                  # the paper's (the recipe's default: 5e-4)
   stop_accuracy: null       # all steps, as the paper
 multi_step:
   steps: 500_000

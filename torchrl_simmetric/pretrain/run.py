@@ -74,8 +74,8 @@ def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device) ->
                 f"env={meta['env']['name']} (the encoder config follows the env), or a {data.env_name} dataset."
             )
         return path
-    if from_run and (Path(from_run) / "dataset" / "meta.json").exists():
-        return Path(from_run) / "dataset"  # the data psi was trained on
+    if from_run:  # the data psi was trained on, wherever that run found it
+        return _dataset_of_run(Path(from_run))
     path = run_dir / "dataset"
     if not (path / "meta.json").exists():
         collect_dataset(
@@ -88,6 +88,24 @@ def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device) ->
             config=settings.config,
         )
     return path
+
+
+def _dataset_of_run(source: Path) -> Path:
+    """The dataset a finished run trained psi on: its own ``dataset`` folder, or the one its
+    ``single_step_summary.json`` / ``summary.json`` names (a ``dataset=`` it was given)."""
+    candidates = [source / "dataset"]
+    for name in ("single_step_summary.json", "summary.json"):
+        if (source / name).exists():
+            named = json.loads((source / name).read_text()).get("dataset")
+            if named:
+                candidates.append(Path(named))
+    for path in candidates:
+        if (path / "meta.json").exists():
+            return path
+    raise FileNotFoundError(
+        f"single_step.from_run={source}: found none of the datasets that run trained psi on "
+        f"({', '.join(str(c) for c in candidates)}): pass it as dataset=<folder>."
+    )
 
 
 def _open_run(settings: PretrainSettings, run_dir: Path, device: torch.device, autocast: str) -> _Run:
@@ -138,6 +156,7 @@ def _single_step(settings: PretrainSettings, run: _Run) -> tuple[nn.Module, dict
     states = -(-DATA_INIT_STATES // int(settings.batch_size))  # batches from the dataset, when asked
     data_init = data_init_(psi, settings.encoder, lambda: _observations(run.rb, states, run.device))
     record = run.train(single_step_stage(ss, psi, run.num_actions, run.rb.sample))
+    record = {**record, "dataset": str(Path(run.dataset).resolve())}  # for a later single_step.from_run
     if data_init is not None:
         record = {**record, "data_init": data_init}
     save_encoder(psi, psi_path, kind="single_step", env=run.env)
@@ -200,6 +219,8 @@ def run_pretraining(
     autocast, autocast_reason = resolve_autocast(settings.autocast, device)  # an unknown name fails here
     print(f"autocast={settings.autocast} -> {autocast} ({autocast_reason})", flush=True)
     check_multi_step(settings.multi_step)  # builds the loss, the target updater and the hooks on stand-ins
+    if settings.single_step.from_run and not settings.data.dataset:
+        _dataset_of_run(Path(settings.single_step.from_run))  # psi's data must be found (or named)
     run_dir = open_run_dir()
     torch.manual_seed(int(settings.seed))
 

@@ -43,20 +43,21 @@ class SingleStepSettings:
 
     Examples:
         >>> SingleStepSettings().lr
-        0.0002
+        0.0005
         >>> SingleStepSettings(steps=0)
         Traceback (most recent call last):
         ...
-        ValueError: single_step.steps must be >= 1 and single_step.lr > 0, got 0 and 0.0002.
+        ValueError: single_step.steps must be >= 1 and single_step.lr > 0, got 0 and 0.0005.
         >>> SingleStepSettings(stop_accuracy=97)
         Traceback (most recent call last):
         ...
         ValueError: single_step.stop_accuracy must lie in (0, 1] or be null (never stop early), got 97.
     """
 
-    steps: int = 1_800  # paper: 500_000 (preset=paper); accuracy jumps from 0.25 to ~0.98 after a
-    # plateau of ~1,100 steps at this lr
-    lr: float = 2e-4  # paper: 2e-4
+    steps: int = 1_800  # paper: 500_000 (preset=paper); a cap once stop_accuracy ends the stage
+    # deviation: paper 2e-4 (preset=paper), whose plateau at chance accuracy lasted 650 to over
+    # 1,800 steps on Nav2D 20 x 20 (seeds 0-2); at 5e-4 it lasted 550-600 (README "Fidelity")
+    lr: float = 5e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
     # deviation: end the stage early once the inverse model's accuracy over a logging window
     # reaches this (None: train all ``steps``, the paper)
