@@ -1,7 +1,8 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
 # The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 300 phi steps) took 18 min 48 s
-# in all on an idle 2-core AMD EPYC in fp32 (session 21: psi 850 steps 548 s, phi 465 s; README "Fidelity");
+# in all on an idle 2-core AMD EPYC in fp32 (session 21, psi lr 2e-4: psi 850 steps 548 s, phi 465 s; at
+# today's lr 5e-4 psi stops at 850-900 steps in seeds 0-2; README "Fidelity");
 # with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU. preset=paper: the paper's budget.
 defaults:
   - _self_
@@ -26,8 +27,8 @@ single_step:                # psi + inverse model ID, eq. 5
   steps: 1_800              # paper: 500_000 (preset=paper); a cap: accuracy jumps from 0.25 to ~0.98
                             # after a plateau at chance, and stop_accuracy ends the stage there
   lr: 5e-4                  # deviation: paper 2e-4 (preset=paper). Nav2D 20 x 20, seeds 0-2: the plateau
-                            # lasted 550-600 steps at 5e-4 (psi stopped at 850-900) against 650 to over
-                            # 1,400 at 2e-4 (stopped at 850, 1,400, not by 1,800); README "Fidelity"
+                            # lasted ~575-600 steps at 5e-4 (psi stopped at 850-900) against ~650-1,600
+                            # at 2e-4 (stopped at 850, 1,400 and the 1,800 cap); README "Fidelity"
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
   stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
                             # window (log_every steps) reaches this; null: all steps (the paper; preset=paper)
