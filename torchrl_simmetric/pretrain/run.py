@@ -62,9 +62,10 @@ def _make_logger(name: str | None, run_dir: Path):
     return get_logger(name, logger_name=str(run_dir / "logs"), experiment_name="pretrain")
 
 
-def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device) -> Path:
-    """The dataset folder: ``settings.data.dataset``, or one collected into the run folder."""
-    data, from_run = settings.data, settings.single_step.from_run
+def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device, psi_data: Path | None) -> Path:
+    """The dataset folder: ``settings.data.dataset``, else ``psi_data`` (that of a
+    ``single_step.from_run``, :func:`_dataset_of_run`), else one collected into the run folder."""
+    data = settings.data
     if data.dataset:
         path = Path(data.dataset)
         meta = load_dataset_meta(path)  # fails early, with the fix, on a bad folder
@@ -74,8 +75,8 @@ def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device) ->
                 f"env={meta['env']['name']} (the encoder config follows the env), or a {data.env_name} dataset."
             )
         return path
-    if from_run:  # the data psi was trained on, wherever that run found it
-        return _dataset_of_run(Path(from_run))
+    if psi_data is not None:  # the data a from_run psi was trained on
+        return psi_data
     path = run_dir / "dataset"
     if not (path / "meta.json").exists():
         collect_dataset(
@@ -108,9 +109,11 @@ def _dataset_of_run(source: Path) -> Path:
     )
 
 
-def _open_run(settings: PretrainSettings, run_dir: Path, device: torch.device, autocast: str) -> _Run:
+def _open_run(
+    settings: PretrainSettings, run_dir: Path, device: torch.device, autocast: str, psi_data: Path | None
+) -> _Run:
     """The run's data (collected first when no dataset is given) and its logger."""
-    dataset = _dataset(settings, run_dir, device)
+    dataset = _dataset(settings, run_dir, device, psi_data)
     rb = load_dataset(dataset, batch_size=int(settings.batch_size), device=device)
     env = make_dataset_env(dataset)
     train_kwargs = dict(
@@ -219,13 +222,14 @@ def run_pretraining(
     autocast, autocast_reason = resolve_autocast(settings.autocast, device)  # an unknown name fails here
     print(f"autocast={settings.autocast} -> {autocast} ({autocast_reason})", flush=True)
     check_multi_step(settings.multi_step)  # builds the loss, the target updater and the hooks on stand-ins
-    if settings.single_step.from_run and not settings.data.dataset:
-        _dataset_of_run(Path(settings.single_step.from_run))  # psi's data must be found (or named)
+    from_run = settings.single_step.from_run
+    # a from_run psi's data must be found (or named by dataset=) before the run folder is made
+    psi_data = _dataset_of_run(Path(from_run)) if from_run and not settings.data.dataset else None
     run_dir = open_run_dir()
     torch.manual_seed(int(settings.seed))
 
     # 2. Offline data (collected first when no dataset is given).
-    run = _open_run(settings, run_dir, device, autocast)
+    run = _open_run(settings, run_dir, device, autocast, psi_data)
     summary: dict[str, Any] = {
         "dataset": str(run.dataset),
         "env": run.env,
