@@ -91,3 +91,50 @@ def test_phi_from_psi_has_psi_distances_over_their_mean():
     other = CoordConvEncoder(tuple(obs.shape[1:]), coordinates="agent_relative")
     with pytest.raises(ValueError, match="same encoder settings"):
         init_from_base(other, psi, obs)
+
+
+def test_agent_gain_scales_only_the_first_layer_s_agent_weights():
+    torch.manual_seed(0)
+    plain = CoordConvEncoder((3, 8, 8), latent_dim=8, hidden_channels=(8, 8, 8, 8, 8))
+    torch.manual_seed(0)
+    gained = CoordConvEncoder((3, 8, 8), latent_dim=8, hidden_channels=(8, 8, 8, 8, 8), agent_gain=10.0)
+    first, first_gained = plain.net[0].weight, gained.net[0].weight
+    torch.testing.assert_close(first_gained[:, 1], 10.0 * first[:, 1])  # Nav2D's agent channel
+    others = [0, 2, 3, 4]  # obstacles, goal, the two coordinate channels
+    torch.testing.assert_close(first_gained[:, others], first[:, others])
+    for a, b in zip(list(plain.state_dict().items())[1:], list(gained.state_dict().items())[1:]):
+        torch.testing.assert_close(a[1], b[1])  # every later weight and bias as before
+    assert gained.config == plain.config  # an init option: the saved architecture is the same
+    with pytest.raises(ValueError, match="agent_gain must be a number > 0"):
+        CoordConvEncoder((3, 8, 8), agent_gain=0.0)
+
+
+def _move_readout(encoder, x, x_next, action, train=2000):
+    """Held-out accuracy of a logistic regression reading the action from z' - z."""
+    from sklearn.linear_model import LogisticRegression
+
+    with torch.no_grad():
+        d = (encoder(x_next) - encoder(x)).numpy()
+    d = d / (d.std(0) + 1e-9)
+    clf = LogisticRegression(max_iter=2000).fit(d[:train], action[:train])
+    return clf.score(d[train:], action[train:])
+
+
+def test_agent_gain_makes_a_fresh_encoder_s_features_tell_the_move():
+    # psi's plateau: a fresh encoder's max-pooled features peak where the coordinate weights
+    # do, so the agent's move is barely readable from them; with the agent's weights x10 the
+    # agent's pixel is the peak of most first-layer features, and a linear readout of z' - z
+    # tells the action of random moves (not blocked: the agent changed cell).
+    env = Nav2DEnv(batch_size=[3000], seed=0, grid_size=10, num_obstacles=5)  # the cpu preset's problem
+    td = env.reset()
+    td["action"] = torch.randint(0, 4, (3000,), generator=torch.Generator().manual_seed(0))
+    out = env.step(td)
+    x, x_next = td["observation"], out["next", "observation"]
+    moved = (x[:, 1] != x_next[:, 1]).flatten(1).any(1)
+    x, x_next, action = x[moved][:2600], x_next[moved][:2600], td["action"][moved][:2600].numpy()
+    for seed in range(2):
+        torch.manual_seed(seed)
+        plain = _move_readout(CoordConvEncoder(tuple(x.shape[1:])), x, x_next, action)
+        torch.manual_seed(seed)
+        gained = _move_readout(CoordConvEncoder(tuple(x.shape[1:]), agent_gain=10.0), x, x_next, action)
+        assert gained >= 0.55 and gained >= plain + 0.15, (seed, plain, gained)

@@ -282,3 +282,18 @@ def test_coordconv_encoder_shapes_and_errors():
         enc(torch.zeros(1, 3, 20, 20, dtype=torch.int64))
     frames = torch.randint(0, 256, (2, 3, 20, 20), dtype=torch.uint8)  # RGB frames are scaled to [0, 1]
     assert torch.allclose(enc(frames), enc(frames.float() / 255))
+
+
+def test_difference_head_is_the_pair_head_reparametrised():
+    # [z, z' - z] is an invertible linear map of [z, z']: a pair head's first layer
+    # [W1, W2] equals a difference head's [W1 + W2, W2] on every input.
+    torch.manual_seed(0)
+    pair, diff = InverseDynamicsHead(6, 4, hidden=16), InverseDynamicsHead(6, 4, hidden=16, inputs="difference")
+    diff.load_state_dict(pair.state_dict())
+    with torch.no_grad():
+        w = pair.net[0].weight
+        diff.net[0].weight.copy_(torch.cat((w[:, :6] + w[:, 6:], w[:, 6:]), 1))
+    z, z_next = torch.randn(5, 6), torch.randn(5, 6)
+    torch.testing.assert_close(diff(z, z_next), pair(z, z_next))
+    with pytest.raises(ValueError, match="inputs must be one of pair, difference"):
+        InverseDynamicsHead(6, 4, inputs="sum")

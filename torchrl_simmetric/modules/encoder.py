@@ -54,6 +54,14 @@ class CoordConvEncoder(nn.Module):
             from the agent, which the absolute coordinates do not tell them (deviation from
             the paper, for Nav2D; same cost).
         agent_channel: the input channel that marks the agent (Nav2D: 1).
+        agent_gain: part of the fresh weights: the first convolution's weights on
+            ``agent_channel`` are multiplied by it after ``init`` (1: ``init`` alone, the
+            paper). With absolute coordinates a fresh encoder's max-pooled features mostly peak
+            where the coordinate weights do, not at the agent, so the move between two states
+            is barely readable from them and the inverse model sits at chance for hundreds of
+            steps; a gain of ~10 makes the agent's pixel the peak of most first-layer features
+            (Nav2D; README "psi's plateau"). The architecture and the saved config are
+            unchanged.
         init: the fresh weights. ``"kaiming"`` (default): He-normal weights for ReLU stacks
             (fan-in) and zero biases, so the activations keep their scale through the layers
             (a fresh Nav2D encoder's latents vary over states with a median std of ~0.12).
@@ -79,12 +87,15 @@ class CoordConvEncoder(nn.Module):
         coordinates: str = "absolute",
         agent_channel: int = 1,
         init: str = "kaiming",
+        agent_gain: float = 1.0,
     ):
         super().__init__()
         if init not in INITS:
             raise ValueError(f"init must be one of {list(INITS)}, got {init!r}.")
         if coordinates not in COORDINATES:
             raise ValueError(f"coordinates must be one of {list(COORDINATES)}, got {coordinates!r}.")
+        if not (isinstance(agent_gain, int | float) and not isinstance(agent_gain, bool) and agent_gain > 0):
+            raise ValueError(f"agent_gain must be a number > 0 (1: the plain init), got {agent_gain!r}.")
         if len(observation_shape) != 3:
             raise ValueError(f"observation_shape must be (C, H, W), got {tuple(observation_shape)}.")
         if not (len(kernel_sizes) == len(pool_after) == len(hidden_channels) + 1):
@@ -124,6 +135,9 @@ class CoordConvEncoder(nn.Module):
                 if isinstance(layer, nn.Conv2d):
                     nn.init.kaiming_normal_(layer.weight, mode="fan_in", nonlinearity="relu")
                     nn.init.zeros_(layer.bias)
+        if agent_gain != 1.0:
+            with torch.no_grad():
+                self.net[0].weight[:, self.agent_channel] *= float(agent_gain)
         self.channels_last = bool(channels_last)
         if self.channels_last:
             self.net.to(memory_format=torch.channels_last)

@@ -6,23 +6,44 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["mlp", "InverseDynamicsHead", "ForwardModel", "GaussianForwardModel"]
+__all__ = ["HEAD_INPUTS", "mlp", "InverseDynamicsHead", "ForwardModel", "GaussianForwardModel"]
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int = 256) -> nn.Sequential:
     return nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
 
 
-class InverseDynamicsHead(nn.Module):
-    """``ID(z, z_next) -> logits [B, num_actions]`` (paper eq. 5)."""
+#: What the inverse model's MLP reads (``InverseDynamicsHead(inputs=)``).
+HEAD_INPUTS = ("pair", "difference")
 
-    def __init__(self, latent_dim: int, num_actions: int, hidden: int = 256):
+
+class InverseDynamicsHead(nn.Module):
+    """``ID(z, z_next) -> logits [B, num_actions]`` (paper eq. 5).
+
+    ``inputs="pair"`` (the paper) feeds ``[z, z_next]`` to the MLP; ``"difference"`` feeds
+    ``[z, z_next - z]``. Both are the same family of functions (an invertible linear map of the
+    input, which the first layer absorbs), parametrised differently: with ``"pair"`` a feature
+    of the move needs two weight blocks that cancel the states' common part, ``z``, which a
+    fresh encoder's latents are ~5x larger than the move's change; with ``"difference"`` it is
+    one block (README "psi's plateau").
+
+    Examples:
+        >>> head = InverseDynamicsHead(8, 4, inputs="difference")
+        >>> head(torch.zeros(2, 8), torch.ones(2, 8)).shape
+        torch.Size([2, 4])
+    """
+
+    def __init__(self, latent_dim: int, num_actions: int, hidden: int = 256, *, inputs: str = "pair"):
         super().__init__()
+        if inputs not in HEAD_INPUTS:
+            raise ValueError(f"inputs must be one of {', '.join(HEAD_INPUTS)}, got {inputs!r}.")
         self.num_actions = num_actions
+        self.inputs = inputs
         self.net = mlp(2 * latent_dim, num_actions, hidden)
 
     def forward(self, z: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat((z, z_next), -1))
+        second = z_next if self.inputs == "pair" else z_next - z
+        return self.net(torch.cat((z, second), -1))
 
 
 class ForwardModel(nn.Module):

@@ -83,7 +83,8 @@ def load_encoder(run_dir: str | os.PathLike, kind: str = "multi_step", *, device
 
 def build_encoder(observation_shape, cfg: Mapping, *, init: str | None = None) -> CoordConvEncoder:
     """The CoordConv encoder of an ``encoder`` config group (``configs/encoder/<env>.yaml``)
-    for ``observation_shape``; ``init`` overrides the group's fresh-weight scheme."""
+    for ``observation_shape``; ``init`` overrides the group's fresh-weight scheme (its
+    ``init`` and ``agent_gain``: an override gets that init alone)."""
     return CoordConvEncoder(
         observation_shape,
         latent_dim=int(cfg["latent_dim"]),
@@ -92,6 +93,7 @@ def build_encoder(observation_shape, cfg: Mapping, *, init: str | None = None) -
         pool_after=list(cfg["pool_after"]),
         coordinates=str(cfg.get("coordinates", "absolute")),
         init=init or str(cfg.get("init", "kaiming")),
+        agent_gain=1.0 if init else float(cfg.get("agent_gain", 1.0)),
     )
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import torch
 
 from torchrl_simmetric.data.dataset import CollectionSettings
+from torchrl_simmetric.modules.heads import HEAD_INPUTS
 
 __all__ = ["PHI_INITS", "DataSettings", "MultiStepSettings", "PretrainSettings", "SingleStepSettings"]
 
@@ -59,6 +60,7 @@ class SingleStepSettings:
     # steps on Nav2D 20 x 20 (seeds 0-2); at 5e-4 it lasted ~575-600 (README "Fidelity")
     lr: float = 5e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
+    head_inputs: str = "pair"  # paper: the inverse model reads [z, z']; difference: [z, z' - z]
     # deviation: end the stage early once the inverse model's accuracy over a logging window
     # reaches this (None: train all ``steps``, the paper)
     stop_accuracy: float | None = 0.97
@@ -68,6 +70,10 @@ class SingleStepSettings:
 
     def __post_init__(self) -> None:
         _check_budget("single_step", self.steps, self.lr)
+        if self.head_inputs not in HEAD_INPUTS:
+            raise ValueError(
+                f"single_step.head_inputs must be one of {', '.join(HEAD_INPUTS)}, got {self.head_inputs!r}."
+            )
         if self.stop_accuracy is not None and not 0 < float(self.stop_accuracy) <= 1:
             raise ValueError(
                 f"single_step.stop_accuracy must lie in (0, 1] or be null (never stop early), got {self.stop_accuracy}."

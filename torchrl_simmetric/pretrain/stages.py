@@ -19,7 +19,7 @@ __all__ = ["check_multi_step", "multi_step_data", "multi_step_stage", "single_st
 def single_step_stage(settings: SingleStepSettings, psi: nn.Module, num_actions: int, sample) -> Stage:
     """The single-step stage (inverse dynamics, eq. 5) training ``psi``."""
     device = next(psi.parameters()).device
-    head = InverseDynamicsHead(psi.latent_dim, num_actions).to(device)
+    head = InverseDynamicsHead(psi.latent_dim, num_actions, inputs=settings.head_inputs).to(device)
     coef = float(settings.forward_coef)
     forward = ForwardModel(psi.latent_dim, num_actions).to(device) if coef > 0 else None
     loss = InverseDynamicsLoss(psi, head, forward_model=forward, forward_coef=coef)
