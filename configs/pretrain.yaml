@@ -30,8 +30,10 @@ single_step:                # psi + inverse model ID, eq. 5
                             # lasted ~575-600 steps at 5e-4 (psi stopped at 850-900) against ~650-1,600
                             # at 2e-4 (stopped at 850, 1,400 and the 1,800 cap); README "Fidelity"
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
-  head_inputs: pair         # paper: the inverse model's MLP reads [z, z']; difference: [z, z' - z] (the same
-                            # functions, parametrised so that a move's feature is one weight block)
+  head_inputs: difference   # deviation: paper pair (the MLP reads [z, z']; preset=paper). difference: [z, z' - z],
+                            # the same functions parametrised so that a move's feature is one weight block:
+                            # psi's plateau at chance shrank from ~600-1,400 steps to ~150 on 20 x 20 (README
+                            # "psi's plateau")
   stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
                             # window (log_every steps) reaches this; null: all steps (the paper; preset=paper)
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)

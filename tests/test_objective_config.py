@@ -63,13 +63,15 @@ def test_psi_s_inverse_model_and_fresh_encoder_options_reach_what_they_build():
     from torchrl_simmetric.modules.io import build_encoder
     from torchrl_simmetric.pretrain import single_step_stage
 
-    cfg = pretrain_cfg("single_step.head_inputs=difference", "encoder.agent_gain=10")
+    cfg = pretrain_cfg("encoder.agent_gain=10")
     settings = pretrain_settings_from_config(cfg)
     plain = build_encoder((3, 8, 8), pretrain_cfg().encoder)
     psi = build_encoder((3, 8, 8), settings.encoder)
     stage = single_step_stage(settings.single_step, psi, 4, sample=None)
     assert stage.loss_module.inverse_model.inputs == "difference"
-    assert pretrain_cfg().single_step.head_inputs == "pair"
+    assert pretrain_cfg().single_step.head_inputs == pretrain_cfg("env=point_mass").single_step.head_inputs == "difference"
+    assert pretrain_cfg("preset=paper").single_step.head_inputs == "pair"
+    assert pretrain_cfg("preset=point_mass_paper").single_step.head_inputs == "pair"
     # the gain is part of the group's fresh weights: phi's multi_step.init=torch does not get it
     w, w_plain = psi.net[0].weight.abs().mean((0, 2, 3)), plain.net[0].weight.abs().mean((0, 2, 3))
     assert w[1] > 5 * w_plain[1] and w[0] < 2 * w_plain[0]

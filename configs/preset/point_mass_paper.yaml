@@ -11,6 +11,7 @@ single_step:
   steps: 500_000
   lr: 2e-4                  # the paper's (the recipe's default: 5e-4)
   stop_accuracy: null       # all steps, as the paper
+  head_inputs: pair         # the paper's inverse model reads [z, z'] (the recipe's default: difference)
 multi_step:
   steps: 500_000
   base_scale: none

@@ -43,8 +43,8 @@ class SingleStepSettings:
     checked here (no component does); ``from_run`` when it is loaded.
 
     Examples:
-        >>> SingleStepSettings().lr
-        0.0005
+        >>> SingleStepSettings().lr, SingleStepSettings().head_inputs
+        (0.0005, 'difference')
         >>> SingleStepSettings(steps=0)
         Traceback (most recent call last):
         ...
@@ -60,7 +60,9 @@ class SingleStepSettings:
     # steps on Nav2D 20 x 20 (seeds 0-2); at 5e-4 it lasted ~575-600 (README "Fidelity")
     lr: float = 5e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
-    head_inputs: str = "pair"  # paper: the inverse model reads [z, z']; difference: [z, z' - z]
+    # deviation: paper "pair" (the inverse model reads [z, z']); "difference" reads [z, z' - z], which
+    # shortened psi's plateau at chance accuracy ~4x on Nav2D (README "psi's plateau")
+    head_inputs: str = "difference"
     # deviation: end the stage early once the inverse model's accuracy over a logging window
     # reaches this (None: train all ``steps``, the paper)
     stop_accuracy: float | None = 0.97
