@@ -26,9 +26,9 @@ batch_size: 128             # paper: 128
 single_step:                # psi + inverse model ID, eq. 5
   steps: 1_800              # paper: 500_000 (preset=paper); a cap: accuracy jumps from 0.25 to ~0.98
                             # after a plateau at chance, and stop_accuracy ends the stage there
-  lr: 5e-4                  # deviation: paper 2e-4 (preset=paper). Nav2D 20 x 20, seeds 0-2: the plateau
-                            # lasted ~575-600 steps at 5e-4 (psi stopped at 850-900) against ~650-1,600
-                            # at 2e-4 (stopped at 850, 1,400 and the 1,800 cap); README "Fidelity"
+  lr: 5e-4                  # deviation: paper 2e-4 (preset=paper). Nav2D 20 x 20, seeds 0-2, the paper's [z, z']
+                            # head: the plateau lasted ~575-600 steps at 5e-4 (psi stopped at 850-900) against
+                            # ~650-1,600 at 2e-4; with head_inputs=difference, 10 x 10: stops at 150 (5e-4), 250 (2e-4)
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
   head_inputs: difference   # deviation: paper pair (the MLP reads [z, z']; preset=paper). difference: [z, z' - z],
                             # the same functions parametrised so that a move's feature is one weight block:

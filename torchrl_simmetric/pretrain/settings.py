@@ -57,7 +57,7 @@ class SingleStepSettings:
 
     steps: int = 1_800  # paper: 500_000 (preset=paper); a cap once stop_accuracy ends the stage
     # deviation: paper 2e-4 (preset=paper), whose plateau at chance accuracy lasted ~650-1,600
-    # steps on Nav2D 20 x 20 (seeds 0-2); at 5e-4 it lasted ~575-600 (README "Fidelity")
+    # steps on Nav2D 20 x 20 (seeds 0-2, the paper's head); at 5e-4 it lasted ~575-600 (README "Fidelity")
     lr: float = 5e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
     # deviation: paper "pair" (the inverse model reads [z, z']); "difference" reads [z, z' - z], which
