@@ -69,7 +69,8 @@ def test_psi_s_inverse_model_and_fresh_encoder_options_reach_what_they_build():
     psi = build_encoder((3, 8, 8), settings.encoder)
     stage = single_step_stage(settings.single_step, psi, 4, sample=None)
     assert stage.loss_module.inverse_model.inputs == "difference"
-    assert pretrain_cfg().single_step.head_inputs == pretrain_cfg("env=point_mass").single_step.head_inputs == "difference"
+    assert pretrain_cfg().single_step.head_inputs == "difference"
+    assert pretrain_cfg("env=point_mass").single_step.head_inputs == "difference"
     assert pretrain_cfg("preset=paper").single_step.head_inputs == "pair"
     assert pretrain_cfg("preset=point_mass_paper").single_step.head_inputs == "pair"
     # the gain is part of the group's fresh weights: phi's multi_step.init=torch does not get it
