@@ -121,10 +121,9 @@ def _move_readout(encoder, x, x_next, action, train=2000):
 
 
 def test_agent_gain_makes_a_fresh_encoder_s_features_tell_the_move():
-    # psi's plateau: a fresh encoder's max-pooled features peak where the coordinate weights
-    # do, so the agent's move is barely readable from them; with the agent's weights x10 the
-    # agent's pixel is the peak of most first-layer features, and a linear readout of z' - z
-    # tells the action of random moves (not blocked: the agent changed cell).
+    # psi's plateau: the agent's move is barely readable from a fresh encoder's max-pooled
+    # features; with the agent's first-layer weights x10 a linear readout of z' - z tells the
+    # action of random moves (not blocked: the agent changed cell).
     env = Nav2DEnv(batch_size=[3000], seed=0, grid_size=10, num_obstacles=5)  # the cpu preset's problem
     td = env.reset()
     td["action"] = torch.randint(0, 4, (3000,), generator=torch.Generator().manual_seed(0))

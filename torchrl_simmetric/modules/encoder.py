@@ -59,9 +59,10 @@ class CoordConvEncoder(nn.Module):
             paper). With absolute coordinates a fresh encoder's max-pooled features mostly peak
             where the coordinate weights do, not at the agent, so the move between two states
             is barely readable from them and the inverse model sits at chance for hundreds of
-            steps; a gain of ~10 makes the agent's pixel the peak of most first-layer features
-            (Nav2D; README "psi's plateau"). The architecture and the saved config are
-            unchanged.
+            steps; a gain of ~10 makes the agent's pixel stand out in the first layer's
+            responses, and a linear readout of a fresh encoder's z' - z then tells the move
+            (Nav2D 10 x 10: ~0.7 against ~0.4; README "psi's plateau"). The architecture and the
+            saved config are unchanged.
         init: the fresh weights. ``"kaiming"`` (default): He-normal weights for ReLU stacks
             (fan-in) and zero biases, so the activations keep their scale through the layers
             (a fresh Nav2D encoder's latents vary over states with a median std of ~0.12).
