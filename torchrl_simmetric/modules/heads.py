@@ -23,9 +23,9 @@ class InverseDynamicsHead(nn.Module):
     ``inputs="pair"`` (the paper) feeds ``[z, z_next]`` to the MLP; ``"difference"`` feeds
     ``[z, z_next - z]``. Both are the same family of functions (an invertible linear map of the
     input, which the first layer absorbs), parametrised differently: with ``"pair"`` a feature
-    of the move needs two weight blocks that cancel the states' common part, ``z``, which a
-    fresh encoder's latents are ~5x larger than the move's change; with ``"difference"`` it is
-    one block (README "psi's plateau").
+    of the move needs two weight blocks that cancel the states' common part, ``z``, whose
+    differences between states are ~5x the move's change in a fresh Nav2D encoder; with
+    ``"difference"`` it is one block (README "psi's plateau").
 
     Examples:
         >>> head = InverseDynamicsHead(8, 4, inputs="difference")
