@@ -177,7 +177,7 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         steps=int(ss.steps),
         lr=float(ss.lr),
         forward_coef=float(ss.forward_coef),
-        head_inputs=str(ss.get("head_inputs", "difference")),
+        head_inputs=str(ss.get("head_inputs", SingleStepSettings.head_inputs)),  # a config without the key: the default
         stop_accuracy=ss.get("stop_accuracy"),
         from_run=ss.from_run,
     )
