@@ -364,13 +364,15 @@ def test_inverse_dynamics_state_dicts_old_and_new_load():
         f"{name}.{k}": v + 0.5
         for name, module in [("encoder", encoder), ("inverse_model", head), ("forward_model", model)]
         for k, v in module.state_dict().items()
+        if torch.is_tensor(v)  # nor the head's record of its inputs
     }
     torch.manual_seed(1)
     fresh_encoder = CoordConvEncoder((3, 6, 6), **small)
     fresh = InverseDynamicsLoss(
         fresh_encoder, InverseDynamicsHead(D, A, hidden=8), forward_model=ForwardModel(D, A, hidden=8)
     )
-    fresh.load_state_dict(legacy)  # strict
+    with pytest.warns(UserWarning, match="does not record what its MLP reads"):
+        fresh.load_state_dict(legacy)  # strict
     for k, v in encoder.state_dict().items():
         assert torch.equal(fresh_encoder.state_dict()[k], v + 0.5), k
     assert torch.equal(fresh_encoder.coords, encoder.coords)

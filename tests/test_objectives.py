@@ -289,7 +289,7 @@ def test_difference_head_is_the_pair_head_reparametrised():
     # [W1, W2] equals a difference head's [W1 + W2, W2] on every input.
     torch.manual_seed(0)
     pair, diff = InverseDynamicsHead(6, 4, hidden=16), InverseDynamicsHead(6, 4, hidden=16, inputs="difference")
-    diff.load_state_dict(pair.state_dict())
+    diff.net.load_state_dict(pair.net.state_dict())
     with torch.no_grad():
         w = pair.net[0].weight
         diff.net[0].weight.copy_(torch.cat((w[:, :6] + w[:, 6:], w[:, 6:]), 1))
@@ -297,3 +297,23 @@ def test_difference_head_is_the_pair_head_reparametrised():
     torch.testing.assert_close(diff(z, z_next), pair(z, z_next))
     with pytest.raises(ValueError, match="inputs must be one of pair, difference"):
         InverseDynamicsHead(6, 4, inputs="sum")
+
+
+def test_head_state_dict_records_its_inputs():
+    # Same shapes both ways: a pair head's weights must not load silently into a difference head.
+    pair, diff = InverseDynamicsHead(6, 4, hidden=16), InverseDynamicsHead(6, 4, hidden=16, inputs="difference")
+    with pytest.raises(ValueError, match="single_step.head_inputs=pair"):
+        diff.load_state_dict(pair.state_dict())
+    again = InverseDynamicsHead(6, 4, hidden=16, inputs="difference")
+    again.load_state_dict(diff.state_dict())  # the same parametrisation loads
+    torch.testing.assert_close(again.net[0].weight, diff.net[0].weight)
+    old = {k: v for k, v in pair.state_dict().items() if not k.endswith("_extra_state")}  # before the record
+    with pytest.warns(UserWarning, match="does not record what its MLP reads"):
+        InverseDynamicsHead(6, 4, hidden=16).load_state_dict(old)
+    # inside a loss module (a stage checkpoint), the check holds at its prefix too
+    enc = nn.Linear(3, 6)
+    saved = InverseDynamicsLoss(enc, pair).state_dict()
+    with pytest.raises(ValueError, match="reads inputs='pair'"):
+        InverseDynamicsLoss(nn.Linear(3, 6), InverseDynamicsHead(6, 4, hidden=16, inputs="difference")).load_state_dict(
+            saved
+        )

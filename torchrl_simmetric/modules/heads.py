@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -44,6 +46,37 @@ class InverseDynamicsHead(nn.Module):
     def forward(self, z: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
         second = z_next if self.inputs == "pair" else z_next - z
         return self.net(torch.cat((z, second), -1))
+
+    # Both parametrisations have the same weight shapes, so a state dict records which one it
+    # holds: loading one into the other would run without error and mean something else.
+    def get_extra_state(self) -> dict:
+        return {"inputs": self.inputs}
+
+    def set_extra_state(self, state: dict) -> None:
+        saved = state.get("inputs") if isinstance(state, dict) else None
+        if saved != self.inputs:
+            raise ValueError(
+                f"this state dict is of an inverse model that reads inputs={saved!r}, but this head "
+                f"reads inputs={self.inputs!r}: build the head with inputs={saved!r} (pretraining: "
+                f"single_step.head_inputs={saved}), or start the stage afresh (resume=false)."
+            )
+
+    def unrecorded_inputs(self) -> dict:
+        """The extra state to assume for a state dict written before the head recorded its
+        inputs (with a warning: that state dict may be of the other parametrisation)."""
+        warnings.warn(
+            "this inverse model's state dict does not record what its MLP reads (written before "
+            f"the head kept it); loaded as inputs={self.inputs!r}. Checkpoints before session 23 "
+            "were all inputs='pair' (pretraining: single_step.head_inputs=pair).",
+            stacklevel=3,
+        )
+        return self.get_extra_state()
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = f"{prefix}_extra_state"
+        if key not in state_dict and f"{prefix}net.0.weight" in state_dict:
+            state_dict[key] = self.unrecorded_inputs()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
 class ForwardModel(nn.Module):

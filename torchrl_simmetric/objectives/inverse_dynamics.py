@@ -104,6 +104,18 @@ class InverseDynamicsLoss(TransitionLoss):
         self.forward_model = forward_model
         self.forward_coef = float(forward_coef)
 
+    # The functional parameters leave the inverse model itself out of ``state_dict``: its extra
+    # state (``InverseDynamicsHead`` records what its MLP reads) is kept here instead.
+    def _inverse_model_has_extra_state(self) -> bool:
+        return type(self.inverse_model).get_extra_state is not nn.Module.get_extra_state
+
+    def get_extra_state(self) -> dict:
+        return {"inverse_model": self.inverse_model.get_extra_state()} if self._inverse_model_has_extra_state() else {}
+
+    def set_extra_state(self, state: dict) -> None:
+        if "inverse_model" in state and self._inverse_model_has_extra_state():
+            self.inverse_model.set_extra_state(state["inverse_model"])
+
     def _default_out_keys(self) -> list[NestedKey]:
         return ["loss_inverse"] + (["loss_forward"] if self.forward_model is not None else []) + ["accuracy"]
 
@@ -141,7 +153,8 @@ class InverseDynamicsLoss(TransitionLoss):
     def _load_from_state_dict(
         self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
     ):
-        """Read state dicts of the plain-submodule layout too (``encoder.*``, ``inverse_model.*``)."""
+        """Read state dicts of the plain-submodule layout too (``encoder.*``, ``inverse_model.*``),
+        and those without the inverse model's extra state."""
         legacy = [k for k in state_dict if any(k.startswith(prefix + old) for old in _LEGACY_PREFIXES)]
         for key in legacy:
             old, new = next((o, n) for o, n in _LEGACY_PREFIXES.items() if key.startswith(prefix + o))
@@ -159,6 +172,9 @@ class InverseDynamicsLoss(TransitionLoss):
                 for key, value in getattr(self, name + "_params").state_dict(prefix=f"{prefix}{name}_params.").items():
                     if key[len(f"{prefix}{name}_params.") :] in transient:
                         state_dict.setdefault(key, value)
+        if f"{prefix}_extra_state" not in state_dict and hasattr(self.inverse_model, "unrecorded_inputs"):
+            # written before the inverse model's record was kept (warns: it may be the other one)
+            state_dict[f"{prefix}_extra_state"] = {"inverse_model": self.inverse_model.unrecorded_inputs()}
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
