@@ -3,6 +3,7 @@
 defaults:
   - _self_
   - env: nav2d
+  - objective: null    # pretraining's phi objective, unused here: empty, so that preset=paper can name it
   - preset: default
   - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 

@@ -4,6 +4,7 @@ defaults:
   - _self_
   - env: nav2d
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
+  - objective: null    # pretraining's phi objective, unused here: empty, so that preset=paper can name it
   - preset: default
   - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 
@@ -34,7 +35,7 @@ exploration:              # paper: epsilon 0.9 -> 0.2 linearly over the first 10
   eps_steps: 10_000
 buffer:
   capacity: 1_000_000
-  strategy: final         # final (the paper's code) | future
+  strategy: final         # final (the paper's code) | future | episode | random
   her_ratio: 0.8
 warmup_steps: 256         # transitions stored before the first update
 eval:

@@ -1,9 +1,9 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 300 phi steps) took 18 min 48 s
-# in all on an idle 2-core AMD EPYC in fp32 (session 21, psi lr 2e-4: psi 850 steps 548 s, phi 465 s; at
-# today's lr 5e-4 psi stops at 850-900 steps in seeds 0-2; README "Fidelity");
-# with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU. preset=paper: the paper's budget.
+# The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 300 phi steps) took 10 min 21 s
+# in all on an idle 2-core AMD EPYC in fp32 (session 23: psi stopped at 250 steps, ~130 s; phi ~400 s; README
+# "What the default run shows"); with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU.
+# preset=paper: the paper's settings and budget (phi by objective=paper).
 defaults:
   - _self_
   - env: nav2d

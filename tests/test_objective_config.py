@@ -35,15 +35,29 @@ def assert_sets(cfg, block):
         (("env=point_mass", "objective=paper"), "paper"),
         (("preset=cpu",), "fidelity"),
         (("preset=point_mass_cpu",), "paper"),  # the preset switches the env inside its own defaults
+        (("preset=paper",), "paper"),  # the paper's settings include phi's objective
+        (("preset=point_mass_paper",), "paper"),
     ],
 )
 def test_the_objective_follows_the_env_unless_named(overrides, expected):
     assert_sets(pretrain_cfg(*overrides), objective_file(expected))
 
 
+@pytest.mark.parametrize("recipe", ["collect", "dqn_her", "reproduce"])
+def test_the_papers_presets_compose_for_the_recipes_without_phi(recipe):
+    # their defaults hold an empty objective group, so the preset's override has one to name
+    for preset in ("paper", "point_mass_paper"):
+        with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+            cfg = compose(recipe, overrides=[f"preset={preset}"])
+        assert cfg.num_transitions == 1_000_000
+
+
 def test_a_preset_budget_still_wins_over_the_objective_budget():
     assert pretrain_cfg("preset=paper").multi_step.steps == 500_000
     assert pretrain_cfg("preset=paper", "env=point_mass").multi_step.steps == 500_000
+    named = pretrain_cfg("preset=paper", "objective=fidelity")  # a named objective still wins, not its budget
+    assert_sets(named, {k: v for k, v in objective_file("fidelity").items() if k != "steps"})
+    assert named.multi_step.steps == 500_000
 
 
 def test_psi_stops_early_by_default_and_runs_all_steps_at_the_papers_budget():

@@ -2,6 +2,8 @@
 # The paper's settings (appendix A), for a GPU: 1,000,000 transitions (epsilon 0.5 on Nav2D),
 # 500,000 steps for each encoder with the paper's unnormalised base distance, and DQN+HER with
 # one env, batch 32, one update per step.
+defaults:
+  - override /objective: paper   # phi as the paper trains it (Nav2D's default is objective=fidelity)
 num_transitions: 1_000_000
 single_step:
   steps: 500_000

@@ -5,6 +5,7 @@
 #   python recipes/reproduce.py preset=point_mass_paper device=cuda
 defaults:
   - override /env: point_mass
+  - override /objective: paper   # phi as the paper trains it (the point mass's default too)
 num_transitions: 1_000_000
 num_envs: 256
 single_step:
