@@ -1,8 +1,8 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 300 phi steps) took 10 min 21 s
-# in all on an idle 2-core AMD EPYC in fp32 (session 23: psi stopped at 250 steps, ~130 s; phi ~400 s; README
-# "What the default run shows"); with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU.
+# The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 500 phi steps) takes 17 min 24 s
+# in all on an idle 2-core AMD EPYC in fp32 (session 24: psi stopped at 250 steps, 152 s; phi to step 500, 792 s;
+# README "What the default run shows"); with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU.
 # preset=paper: the paper's settings and budget (phi by objective=paper).
 defaults:
   - _self_
