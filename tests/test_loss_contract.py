@@ -383,6 +383,26 @@ def test_inverse_dynamics_state_dicts_old_and_new_load():
         fresh.load_state_dict({k: v for k, v in loss.state_dict().items() if "inverse_model" not in k})
 
 
+def test_inverse_dynamics_state_dicts_from_before_the_extra_state_load_with_any_inverse_model():
+    # a loss checkpoint written before the loss kept its inverse model's record has no
+    # "_extra_state": with an inverse model that records nothing, it still loads strictly
+    class Concat(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.linear = nn.Linear(2 * D, A)
+
+        def forward(self, z, z_next):
+            return self.linear(torch.cat((z, z_next), -1))
+
+    saved = InverseDynamicsLoss(nn.Linear(4, D), Concat()).state_dict()
+    old = {k: v + 1.0 for k, v in saved.items() if k != "_extra_state"}
+    fresh = InverseDynamicsLoss(nn.Linear(4, D), Concat())
+    fresh.load_state_dict(old)  # strict
+    torch.testing.assert_close(
+        fresh.inverse_model_params["linear", "weight"].data, old["inverse_model_params.linear.weight"]
+    )
+
+
 def test_base_encoder_is_used_never_changed():
     torch.manual_seed(0)
     phi, model = nn.Linear(OBS, D), ForwardModel(D, A, hidden=8)

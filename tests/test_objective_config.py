@@ -49,7 +49,7 @@ def test_the_papers_presets_compose_for_the_recipes_without_phi(recipe):
     for preset in ("paper", "point_mass_paper"):
         with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
             cfg = compose(recipe, overrides=[f"preset={preset}"])
-        assert cfg.num_transitions == 1_000_000
+        assert cfg.checkpoint_every == 10_000  # a key only the preset sets: it was applied
 
 
 def test_a_preset_budget_still_wins_over_the_objective_budget():

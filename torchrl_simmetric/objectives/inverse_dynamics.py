@@ -172,9 +172,11 @@ class InverseDynamicsLoss(TransitionLoss):
                 for key, value in getattr(self, name + "_params").state_dict(prefix=f"{prefix}{name}_params.").items():
                     if key[len(f"{prefix}{name}_params.") :] in transient:
                         state_dict.setdefault(key, value)
-        if f"{prefix}_extra_state" not in state_dict and hasattr(self.inverse_model, "unrecorded_inputs"):
-            # written before the inverse model's record was kept (warns: it may be the other one)
-            state_dict[f"{prefix}_extra_state"] = {"inverse_model": self.inverse_model.unrecorded_inputs()}
+        if f"{prefix}_extra_state" not in state_dict:
+            # written before this loss kept its inverse model's record: nothing to check for a model
+            # without one; InverseDynamicsHead assumes its own inputs, with a warning
+            unrecorded = getattr(self.inverse_model, "unrecorded_inputs", None)
+            state_dict[f"{prefix}_extra_state"] = {"inverse_model": unrecorded()} if unrecorded else {}
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
