@@ -1,5 +1,5 @@
-"""CoordConvEncoder's fresh weights (init=) and its exact output scaling, and phi started
-from psi (pretrain.init_from_base)."""
+"""CoordConvEncoder's fresh weights (init=), its exact output scaling and its chunked CPU
+pass (cpu_chunk=), and phi started from psi (pretrain.init_from_base)."""
 
 import pytest
 import torch
@@ -38,6 +38,43 @@ def test_kaiming_keeps_the_signal_and_torch_init_shrinks_it():
 def test_unknown_init_is_refused():
     with pytest.raises(ValueError, match="init must be one of"):
         CoordConvEncoder((3, 8, 8), init="xavier")
+
+
+def test_chunked_cpu_pass_gives_the_one_pass_latents_and_gradients():
+    obs = nav2d_states(100)
+    torch.manual_seed(0)
+    enc = CoordConvEncoder(tuple(obs.shape[1:]))
+    enc.cpu_chunk = None
+    z_one = enc(obs)
+    z_one.square().sum().backward()
+    grads_one = [p.grad.clone() for p in enc.parameters()]
+    enc.zero_grad(set_to_none=True)
+    enc.cpu_chunk = 7  # 100 states: 14 chunks of 7 and one of 2
+    z_chunked = enc(obs)
+    z_chunked.square().sum().backward()
+    torch.testing.assert_close(z_chunked, z_one, rtol=1e-5, atol=1e-6)
+    for got, want in zip((p.grad for p in enc.parameters()), grads_one):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+    # a leading batch of any shape comes back in its shape
+    assert enc(obs[:12].reshape(3, 4, *obs.shape[1:])).shape == (3, 4, enc.latent_dim)
+
+
+def test_auto_cpu_chunk_follows_the_widest_activation():
+    from torchrl_simmetric.modules.encoder import CPU_CHUNK_BYTES
+
+    # 20 x 20 Nav2D: the widest activation is the fourth convolution's 96 channels at 20 x 20
+    nav = CoordConvEncoder((3, 20, 20))
+    assert nav.cpu_chunk == CPU_CHUNK_BYTES // (4 * 96 * 20 * 20)
+    # the same layers on 4x as many pixels: chunks ~4x smaller
+    big = CoordConvEncoder((3, 40, 40))
+    assert big.cpu_chunk == CPU_CHUNK_BYTES // (4 * 96 * 40 * 40)
+    big.cpu_chunk = None
+    assert big.cpu_chunk is None
+    big.cpu_chunk = "auto"
+    assert big.cpu_chunk == CPU_CHUNK_BYTES // (4 * 96 * 40 * 40)
+    for bad in (0, -3, 2.5, True, "fast"):
+        with pytest.raises(ValueError, match="cpu_chunk must be"):
+            nav.cpu_chunk = bad
 
 
 def test_scale_output_scales_the_latent_exactly():

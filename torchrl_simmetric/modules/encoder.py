@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-__all__ = ["CoordConvEncoder", "COORDINATES", "INITS", "coordinate_channels"]
+__all__ = ["CoordConvEncoder", "COORDINATES", "CPU_CHUNK_BYTES", "INITS", "coordinate_channels"]
 
 #: What the two coordinate channels hold (``coordinates=``): the pixel's position in the image
 #: (CoordConv, the paper), or its offset from the agent's pixel.
@@ -16,6 +16,12 @@ COORDINATES = ("absolute", "agent_relative")
 
 #: Fresh-weight schemes of :class:`CoordConvEncoder` (``init=``).
 INITS = ("kaiming", "torch")
+
+#: ``cpu_chunk="auto"``: on a CPU, a batch goes through the convolutions in chunks whose widest
+#: fp32 activation takes about this many bytes, so that a chunk's activations stay in the
+#: cache (benchmarks/bench_encoder_chunks.py: the best chunk of each of this project's encoder
+#: shapes lies at 4-16 MiB on AMD EPYC).
+CPU_CHUNK_BYTES = 8 * 2**20
 
 
 def coordinate_channels(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
@@ -70,10 +76,23 @@ class CoordConvEncoder(nn.Module):
             layer: fresh latents vary with std ~5e-4 and ~30 % of them are constant (this
             project's encoders before issue 13; its psi sat at chance for ~1,100 steps).
 
+    Attributes:
+        cpu_chunk: how many states go through the convolutions at once on a CPU; a larger batch
+            is split into chunks of this size and the latents concatenated (the same numbers up
+            to float rounding: every layer works per state). One pass over a large batch spills
+            its activations out of the cache: on AMD EPYC (2 threads, fp32), a no-grad pass over
+            the 960 states of a fidelity phi step on 20 x 20 Nav2D runs ~1.8x faster in chunks
+            (benchmarks/bench_encoder_chunks.py). Set it to ``"auto"`` (what a new encoder has):
+            chunks of about :data:`CPU_CHUNK_BYTES` of widest activation (Nav2D 20 x 20: 54
+            states, point mass 64 x 64: 16); an int: that many; ``None``: one pass. Not used on
+            other devices, not saved with the weights.
+
     Examples:
         >>> enc = CoordConvEncoder((3, 20, 20))
         >>> enc(torch.zeros(8, 3, 20, 20)).shape
         torch.Size([8, 128])
+        >>> enc.cpu_chunk
+        54
     """
 
     def __init__(
@@ -123,12 +142,17 @@ class CoordConvEncoder(nn.Module):
         self.latent_dim = int(latent_dim)
         self.register_buffer("coords", coordinate_channels(height, width), persistent=False)
         layers: list[nn.Module] = []
-        in_ch = channels + 2
+        in_ch, (h, w) = channels + 2, (height, width)
+        widest = in_ch * h * w  # the largest activation of one state, in elements (for cpu_chunk)
         for out_ch, kernel, pool in zip((*hidden_channels, latent_dim), kernel_sizes, pool_after):
             layers += [nn.Conv2d(in_ch, out_ch, kernel, padding="same"), nn.ReLU()]
+            widest = max(widest, out_ch * h * w)
             if pool > 1:
                 layers.append(nn.MaxPool2d(pool, ceil_mode=True))
+                h, w = -(-h // pool), -(-w // pool)
             in_ch = out_ch
+        self._widest = widest
+        self.cpu_chunk = "auto"
         layers += [nn.AdaptiveMaxPool2d(1), nn.Flatten()]
         self.net = nn.Sequential(*layers)
         if init == "kaiming":
@@ -142,6 +166,19 @@ class CoordConvEncoder(nn.Module):
         self.channels_last = bool(channels_last)
         if self.channels_last:
             self.net.to(memory_format=torch.channels_last)
+
+    @property
+    def cpu_chunk(self) -> int | None:
+        """States per chunk of a CPU pass (``None``: one pass); see the class docstring."""
+        return getattr(self, "_cpu_chunk", None)  # (None for a module pickled before the attribute)
+
+    @cpu_chunk.setter
+    def cpu_chunk(self, value: int | str | None) -> None:
+        if value == "auto":
+            value = max(1, CPU_CHUNK_BYTES // (4 * self._widest))
+        elif not (value is None or (isinstance(value, int) and not isinstance(value, bool) and value > 0)):
+            raise ValueError(f"cpu_chunk must be 'auto', a number of states > 0 or None (one pass), got {value!r}.")
+        self._cpu_chunk = value
 
     @property
     def config(self) -> dict:
@@ -261,5 +298,9 @@ class CoordConvEncoder(nn.Module):
         x = torch.cat((x, coords), 1)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        z = self.net(x)
+        chunk = self.cpu_chunk
+        if chunk is not None and x.device.type == "cpu" and x.shape[0] > chunk:
+            z = torch.cat([self.net(part) for part in x.split(chunk)])
+        else:
+            z = self.net(x)
         return z.reshape(*batch, self.latent_dim)
