@@ -81,7 +81,7 @@ class CoordConvEncoder(nn.Module):
             is split into chunks of this size and the latents concatenated (the same numbers up
             to float rounding: every layer works per state). One pass over a large batch spills
             its activations out of the cache: on AMD EPYC (2 threads, fp32), a no-grad pass over
-            the 960 states of a fidelity phi step on 20 x 20 Nav2D runs ~1.8x faster in chunks
+            the 960 states of a fidelity phi step on 20 x 20 Nav2D runs ~2x faster in chunks
             (benchmarks/bench_encoder_chunks.py). Set it to ``"auto"`` (what a new encoder has):
             chunks of about :data:`CPU_CHUNK_BYTES` of widest activation (Nav2D 20 x 20: 54
             states, point mass 64 x 64: 16); an int: that many; ``None``: one pass. Not used on
