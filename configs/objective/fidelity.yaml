@@ -12,8 +12,9 @@ multi_step:
   steps: 500                # deviation (session 24; 300 in sessions 21-23): on 20 x 20 with the [z, z' - z] psi,
                             # worst |log2| over 4 runs 1.01 / 0.90 / 0.58 / 0.74 at 300 steps, 0.57 / 0.41 / 0.43 /
                             # 0.87 at 500; the whole run 17 min 24 s on an idle 2-core AMD EPYC (600: 20 min 20 s,
-                            # over the 20-minute budget; README "Fidelity"). objective=paper: 2,300; paper:
-                            # 500,000 (preset=paper)
+                            # over the 20-minute budget; README "Fidelity"), 14 min 7 s since session 25's
+                            # chunked CPU pass (700 steps ~18 min, estimated: README "Past 600 phi steps").
+                            # objective=paper: 2,300; paper: 500,000 (preset=paper)
   targets: successors       # deviation: paper latent_model
   lr: 1e-3                  # deviation: paper 1e-4
   tau: 0.05                 # deviation: paper 0.005
