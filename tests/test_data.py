@@ -188,3 +188,89 @@ def test_round_trip_observations_identical_to_what_the_env_produced(tmp_path):
             assert torch.equal(step["next", "reward"], stored["next", "reward"])
             assert torch.equal(step["next", "done"], stored["next", "done"])
             assert torch.equal(step["desired_goal"], stored["desired_goal"])
+
+
+# ---- overwrite: never delete what this library did not write --------------------------------
+
+TINY = CollectionSettings(env_kwargs=ENV, num_transitions=256, num_envs=16, frames_per_batch=256)
+
+
+def _snapshot(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_overwrite_refuses_a_folder_of_someone_elses_files(tmp_path):
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "todo.txt").write_text("my notes")
+    with pytest.raises(FileExistsError, match="did not write .*todo.txt"):
+        collect_dataset(notes, TINY, overwrite=True, progress=False)
+    assert _snapshot(notes) == {"todo.txt": b"my notes"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes"]  # no partial sibling either
+
+
+def test_overwrite_refuses_the_working_directory_and_its_ancestors(tmp_path, monkeypatch):
+    work = tmp_path / "checkout" / "sub"
+    work.mkdir(parents=True)
+    (work / "keep.py").write_text("x = 1")
+    monkeypatch.chdir(work)
+    for out in (".", "..", str(work), str(tmp_path)):
+        with pytest.raises(FileExistsError, match="working directory or one of its ancestors"):
+            collect_dataset(out, TINY, overwrite=True, progress=False)
+    assert (work / "keep.py").read_text() == "x = 1"
+    assert sorted(p.name for p in work.iterdir()) == ["keep.py"]
+
+
+def test_overwrite_refuses_a_file_and_another_kind_of_output(tmp_path):
+    from torchrl_simmetric.folders import write_marker
+
+    file = tmp_path / "file"
+    file.write_text("not a folder")
+    with pytest.raises(FileExistsError, match="is a file"):
+        collect_dataset(file, TINY, overwrite=True, progress=False)
+    run = tmp_path / "run"
+    write_marker(run, "pretrain", format_version=1)
+    (run / "summary.json").write_text("{}")
+    with pytest.raises(FileExistsError, match="holds a torchrl-simmetric pretrain, not a dataset"):
+        collect_dataset(run, TINY, overwrite=True, progress=False)
+    assert (run / "summary.json").read_text() == "{}"
+
+
+def test_overwrite_replaces_our_own_dataset_and_an_empty_folder(tmp_path):
+    out = tmp_path / "ds"
+    collect_dataset(out, TINY, seed=0, progress=False)
+    first = _snapshot(out)
+    assert ".torchrl_simmetric.json" in first
+    collect_dataset(out, TINY, seed=1, overwrite=True, progress=False)
+    second = _snapshot(out)
+    assert second["transitions/action.memmap"] != first["transitions/action.memmap"]  # the new seed's data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # nothing left aside
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    load_dataset(collect_dataset(empty, TINY, progress=False))  # an empty folder is free to write, overwrite or not
+
+
+def test_a_failed_overwrite_leaves_the_old_dataset_intact(tmp_path, monkeypatch):
+    out = tmp_path / "ds"
+    collect_dataset(out, TINY, seed=0, progress=False)
+    before = _snapshot(out)
+    original = dataset_module.Nav2DCodec.transition_record
+
+    def fail(self, frames, episode):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(dataset_module.Nav2DCodec, "transition_record", fail)
+    with pytest.raises(RuntimeError, match="disk full"):
+        collect_dataset(out, TINY, seed=1, overwrite=True, progress=False)
+    monkeypatch.setattr(dataset_module.Nav2DCodec, "transition_record", original)
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    load_dataset(out)
+
+
+def test_a_dataset_without_a_marker_from_an_older_version_may_still_be_replaced(tmp_path):
+    out = tmp_path / "ds"
+    collect_dataset(out, TINY, progress=False)
+    (out / ".torchrl_simmetric.json").unlink()  # as written before folder markers
+    collect_dataset(out, TINY, seed=2, overwrite=True, progress=False)
+    assert (out / ".torchrl_simmetric.json").exists()

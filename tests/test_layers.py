@@ -10,6 +10,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_simmetric"
 LAYERS = {
     "utils": 0,
     "checkpoint": 0,
+    "folders": 0,
     "precision": 0,
     "envs": 1,
     "gym": 2,

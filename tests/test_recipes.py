@@ -129,3 +129,13 @@ def test_reproduce_runs_on_the_point_mass_with_a_launcher_without_n_jobs(tmp_pat
         assert (out / name).exists(), name
     summary = json.loads((out / "dqn" / "none_0" / "summary.json").read_text())
     assert summary["config"]["env"]["name"] == "point_mass"
+
+
+def test_collect_recipe_overwrite_of_the_working_directory_deletes_nothing(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    proc = run_recipe(
+        "collect.py", "out_dir=.", "overwrite=true", "num_transitions=64", "num_envs=8", "progress=false", cwd=tmp_path
+    )
+    assert proc.returncode != 0
+    assert "working directory or one of its ancestors" in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]

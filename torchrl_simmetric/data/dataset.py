@@ -4,12 +4,15 @@ A dataset folder holds::
 
     meta.json         format tag, env name and constructor arguments, collection config,
                       sizes; written last, so its presence marks a complete dataset
+    .torchrl_simmetric.json  the folder marker (kind "dataset"): ``overwrite`` replaces only
+                      folders that carry it (:mod:`torchrl_simmetric.folders`)
     config.yaml       the resolved config of the recipe run that wrote it (recipes only)
     transitions/      a memory-mapped TensorDict, one compact record per transition
     episodes/         a memory-mapped TensorDict, one record per episode (e.g. obstacle map)
 
-It is written into a temporary sibling folder and renamed into place at the end, so an
-interrupted collection never leaves a folder that :func:`load_dataset` would accept.
+It is written into a temporary sibling folder and swapped into place at the end, so an
+interrupted collection never leaves a folder that :func:`load_dataset` would accept, and a
+replaced dataset stays intact until its successor is complete.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from tqdm.auto import tqdm
 
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec
 from torchrl_simmetric.data.point_mass_codec import PointMassCodec
+from torchrl_simmetric.folders import check_replaceable, replace_folder, write_marker
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
@@ -52,6 +56,7 @@ __all__ = [
 FORMAT = "torchrl_simmetric.dataset"
 VERSION = 1
 META_FILE = "meta.json"
+MARKER_KIND = "dataset"  # the folder marker's kind (torchrl_simmetric.folders)
 
 #: Env name -> codec class; an env with a codec can be collected and loaded.
 CODECS = {"nav2d": Nav2DCodec, "point_mass": PointMassCodec}
@@ -136,7 +141,8 @@ def collect_dataset(
     Keyword Args:
         seed: seeds the env and torch's global RNG (used by the epsilon-greedy module).
         device: where the env runs.
-        overwrite: replace an existing dataset at ``out_dir``.
+        overwrite: replace the dataset at ``out_dir`` (only a dataset this library wrote, or an
+            empty folder; never the working directory: :mod:`torchrl_simmetric.folders`).
         progress: show a progress bar.
         config: the run config that asked for the data (a recipe's resolved config), recorded
             in ``meta.json`` and as ``config.yaml``; the collection settings when ``None``.
@@ -144,9 +150,8 @@ def collect_dataset(
     Returns:
         The dataset folder.
     """
-    out_dir = Path(out_dir)
     s = settings if settings is not None else CollectionSettings()
-    _check_collection(s, out_dir, overwrite)
+    out_dir = _check_collection(s, Path(out_dir), overwrite)
     env_name, env_kwargs, num_transitions = s.env_name, dict(s.env_kwargs), s.num_transitions
     codec = _codec(env_name, env_kwargs)
     num_envs = min(s.num_envs, num_transitions)
@@ -189,27 +194,37 @@ def collect_dataset(
         }
         if config_yaml is not None:
             (tmp_dir / "config.yaml").write_text(config_yaml)
+        write_marker(tmp_dir, MARKER_KIND, format_version=VERSION)
         atomic_write_json(tmp_dir / META_FILE, meta)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp_dir, out_dir)
+        # Checked again: the folder may have changed while the data was collected.
+        _check_target(out_dir, overwrite)
+        replace_folder(tmp_dir, out_dir)
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
     return out_dir
 
 
-def _check_collection(s: CollectionSettings, out_dir: Path, overwrite: bool) -> None:
-    """The sizes and the target folder (the epsilon and the env name: by the policy and the codec)."""
+def _check_collection(s: CollectionSettings, out_dir: Path, overwrite: bool) -> Path:
+    """The sizes and the target folder (the epsilon and the env name: by the policy and the
+    codec); returns the resolved folder to write."""
     n = s.num_transitions
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"num_transitions must be a positive integer, got {n!r}.")
     if s.num_envs < 1 or s.frames_per_batch < 1:
         raise ValueError("num_envs and frames_per_batch must be positive.")
-    if out_dir.exists() and not overwrite:
+    return _check_target(out_dir, overwrite)
+
+
+def _check_target(out_dir: Path, overwrite: bool) -> Path:
+    """``out_dir`` resolved, if a dataset may be written there: it does not exist or is empty,
+    or (``overwrite``) holds a dataset of this library's (:func:`~torchrl_simmetric.folders.check_replaceable`)."""
+    if out_dir.exists() and not overwrite and not (out_dir.is_dir() and not any(out_dir.iterdir())):
         raise FileExistsError(
-            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) or choose another out_dir."
+            f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) to replace the dataset "
+            "there, or choose another out_dir."
         )
+    return check_replaceable(out_dir, MARKER_KIND)
 
 
 def _collect_into(tmp_dir: Path, env, policy, codec, num_transitions: int, frames_per_batch: int, device, progress):
