@@ -32,12 +32,16 @@ tau: 0.005                # paper: 0.005 (SoftUpdate)
 exploration:              # paper: epsilon 0.9 -> 0.2 linearly over the first 10,000 steps
   eps_init: 0.9
   eps_end: 0.2
-  eps_steps: 10_000
+  eps_steps: 10_000       # linear: steps to reach eps_end; exponential: the decay's scale
+  schedule: linear        # paper: linear | exponential: eps_end + (eps_init - eps_end) exp(-t / eps_steps) (released code)
 buffer:
   capacity: 1_000_000
   strategy: final         # final (the paper's code) | future | episode | random
-  her_ratio: 0.8
-warmup_steps: 256         # transitions stored before the first update
+  her_ratio: 0.8           # share of each minibatch relabelled (her_mode=sample)
+  her_mode: sample        # sample: relabel at sample time | stored: one relabelled copy of each episode,
+                          # goal = its final cell, cut at the first arrival (the released code)
+warmup_steps: 256         # transitions stored before the first update (0: from the first one stored;
+                          # the released code, with buffer.her_mode=stored, learns from the first transition)
 eval:
   every: 5_000            # env steps between greedy evaluations
   episodes: 50            # fixed, seeded evaluation episodes

@@ -1,5 +1,8 @@
 """The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4 (on 6 x 6)."""
 
+import math
+
+import pytest
 import torch
 
 from torchrl_simmetric.dqn import DQNSettings, Stopwatch, greedy_success_rate, rescale_latent, train_dqn_her
@@ -62,27 +65,29 @@ def test_greedy_success_rate_against_hand_computed_outcomes():
     assert down == expected
 
 
+def _train_on_empty_6x6(**overrides):
+    torch.manual_seed(0)
+    encoder = CoordConvEncoder((3, 6, 6), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
+    settings = dict(
+        env_kwargs=EMPTY_6x6,
+        total_steps=2000,
+        num_envs=4,
+        steps_per_batch=4,
+        lr=1e-3,
+        eps_steps=500,
+        eval_every=500,
+        warmup_steps=200,
+        strategy="future",
+        seed=0,
+        autocast="auto",  # the recipe's default
+    )
+    return train_dqn_her(encoder, DQNSettings(**{**settings, **overrides}))
+
+
 def test_dqn_her_from_scratch_solves_an_empty_6x6_grid():
     # 6 x 6 and 2,000 steps (was 8 x 8 and 4,000: ~110 s of the suite): seeds 0-2 reached a greedy
     # success rate of 1.00 / 0.96 / 1.00 (0.9-0.98 at 1,500 steps), AMD EPYC, 1 thread.
-    torch.manual_seed(0)
-    encoder = CoordConvEncoder((3, 6, 6), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
-    out = train_dqn_her(
-        encoder,
-        DQNSettings(
-            env_kwargs=EMPTY_6x6,
-            total_steps=2000,
-            num_envs=4,
-            steps_per_batch=4,
-            lr=1e-3,
-            eps_steps=500,
-            eval_every=500,
-            warmup_steps=200,
-            strategy="future",
-            seed=0,
-            autocast="auto",  # the recipe's default
-        ),
-    )
+    out = _train_on_empty_6x6()
     assert out["env_steps"] >= 2000
     assert out["best_eval_success_rate"] >= 0.9, out["history"]
     assert out["eval_success_rate"] >= 0.9, out["history"]
@@ -114,3 +119,33 @@ def test_timings_split_the_network_passes_by_the_part_they_run_in():
     # episodes (so a few steps later), before any loss was timed.
     assert 100 <= timings["warmup"]["env_steps"] < 200 and "loss" not in timings["warmup"]
     assert out["env_steps"] == 200
+
+
+def test_the_released_loop_learns_from_the_first_transition():
+    """One env, one update per env step, warmup_steps=0 with buffer.her_mode=stored: the first
+    update comes after the very first env step (the released code's loop)."""
+    torch.manual_seed(0)
+    encoder = CoordConvEncoder(
+        (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1)
+    )
+    clock = Stopwatch()
+    settings = DQNSettings(
+        env_kwargs=EMPTY_8x8,
+        total_steps=60,
+        warmup_steps=0,
+        her_mode="stored",
+        eps_schedule="exponential",
+        eval_every=60,
+        eval_episodes=4,
+    )
+    out = train_dqn_her(encoder, settings, clock=clock)
+    assert clock.timings["warmup"]["env_steps"] == 1
+    assert out["env_steps"] == 60 and torch.isfinite(torch.tensor(out["history"][-1]["loss"]))
+    assert out["history"][-1]["epsilon"] == pytest.approx(0.2 + 0.7 * math.exp(-60 / 10_000), abs=1e-6)
+
+
+def test_dqn_her_with_stored_hindsight_copies_solves_an_empty_6x6_grid():
+    # The released code's HER (one relabelled copy per episode) and epsilon schedule, learning
+    # from the first transition, on the same budget as the sampled-relabelling run above.
+    out = _train_on_empty_6x6(her_mode="stored", eps_schedule="exponential", warmup_steps=0)
+    assert out["best_eval_success_rate"] >= 0.9, out["history"]

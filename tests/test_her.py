@@ -203,3 +203,92 @@ def test_state_dict_round_trip_restores_episodes_and_cursor(capacity):
     torch.manual_seed(3)
     b = copy.sample(16)
     assert (a == b).all()
+
+
+# ---- mode="stored": the released code's one relabelled copy per episode ----------------------
+
+
+def _records(achieved, next_achieved, goal, truncated_last=True):
+    """Hand-written Nav2D records of one episode (the fields the relabelling reads)."""
+    n = len(achieved)
+    cell = lambda cells: torch.tensor(cells, dtype=torch.int8)  # noqa: E731
+    reached = [tuple(c) == tuple(goal) for c in next_achieved]
+    truncated = torch.zeros(n, 1, dtype=torch.bool)
+    truncated[-1] = truncated_last
+    from tensordict import TensorDict
+
+    return TensorDict(
+        {
+            "episode": torch.zeros(n, dtype=torch.int32),
+            "action": torch.zeros(n, dtype=torch.int8),
+            "achieved_goal": cell(achieved),
+            "desired_goal": cell([goal] * n),
+            ("next", "achieved_goal"): cell(next_achieved),
+            ("next", "reward"): torch.tensor([[0 if r else -1] for r in reached], dtype=torch.int8),
+            ("next", "terminated"): torch.tensor([[r] for r in reached]),
+            ("next", "truncated"): truncated,
+            ("next", "done"): torch.tensor([[r] for r in reached]) | truncated,
+        },
+        batch_size=[n],
+    )
+
+
+def test_the_hindsight_copy_of_a_hand_written_episode():
+    rb = GoalReplayBuffer(LazyTensorStorage(100), grid_size=8, mode="stored")
+    # (0,0) -> (0,1) -> (1,1) -> (1,2) -> (1,1) -> bump: ends on (1,1), first reached after step 2
+    achieved = [(0, 0), (0, 1), (1, 1), (1, 2), (1, 1)]
+    nxt = [(0, 1), (1, 1), (1, 2), (1, 1), (1, 1)]
+    copy = rb.hindsight_copy(_records(achieved, nxt, goal=(7, 7)))
+    assert copy.shape == (2,)
+    assert copy["desired_goal"].tolist() == [[1, 1], [1, 1]]
+    assert copy["next", "reward"].flatten().tolist() == [-1, 0]
+    assert copy["next", "terminated"].flatten().tolist() == [False, True]
+    assert copy["next", "done"].flatten().tolist() == [False, True]
+    assert copy["achieved_goal"].tolist() == [list(c) for c in achieved[:2]]
+    # an episode that starts on its final cell adds nothing (it never left, or came back)
+    back = rb.hindsight_copy(_records([(3, 3), (3, 4)], [(3, 4), (3, 3)], goal=(7, 7)))
+    assert back is None
+    # a successful episode's copy is the episode itself, flags and rewards included
+    success = _records([(0, 0), (0, 1)], [(0, 1), (0, 2)], goal=(0, 2), truncated_last=False)
+    assert (rb.hindsight_copy(success) == success).all()
+
+
+def test_stored_mode_writes_every_transition_then_one_copy_per_finished_episode():
+    batches = collect(num_envs=3, batches=5, steps=8)
+    rb = GoalReplayBuffer(LazyTensorStorage(10_000), grid_size=8, mode="stored", her_ratio=0.8)
+    written = []
+    for batch in batches:
+        before = len(rb)
+        rb.extend_episodes(batch)
+        written.append(len(rb) - before)
+    # The reference, from the raw transitions: each finished episode adds its length up to the
+    # first arrival at its final cell, or nothing if it starts there.
+    episodes = episodes_of(batches)
+    copies = 0
+    for episode in episodes.values():
+        if not finished(episode):
+            continue
+        final = episode[-1]["next", "achieved_goal"].tolist()
+        if episode[0]["achieved_goal"].tolist() == final:
+            continue
+        copies += next(t for t, tr in enumerate(episode) if tr["next", "achieved_goal"].tolist() == final) + 1
+    total = sum(b.numel() for b in batches)
+    assert len(rb) == total + copies and copies > 0
+    assert written[0] >= batches[0].numel()  # learning may start after the very first batch
+    assert rb.her_ratio == 0.0  # no relabelling at sample time
+    sample = rb.sample(64)
+    # observations show the stored goal: the goal channel is lit exactly at desired_goal
+    goal = sample["desired_goal"]
+    lit = sample["observation"][torch.arange(64), 2, goal[:, 0], goal[:, 1]]
+    assert (lit == 1).all() and ((sample["observation"][:, 2] > 0).flatten(1).sum(-1) == 1).all()
+    # rewards agree with the goals they carry, for originals and copies alike
+    reached = (sample["next", "achieved_goal"] == goal).all(-1, keepdim=True)
+    assert torch.equal(sample["next", "reward"], reached.float() - 1)
+    assert torch.equal(sample["next", "terminated"], reached)
+
+
+def test_unknown_her_mode_and_ratio_are_refused():
+    with pytest.raises(ValueError, match="unknown HER mode 'both'"):
+        GoalReplayBuffer(LazyTensorStorage(10), grid_size=8, mode="both")
+    with pytest.raises(ValueError, match="her_ratio must lie in"):
+        GoalReplayBuffer(LazyTensorStorage(10), grid_size=8, her_ratio=1.5)

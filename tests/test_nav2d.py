@@ -134,8 +134,40 @@ def test_set_seed_restarts_the_world_sequence():
     assert torch.equal(env.reset()["observation"], first)
 
 
-def test_expert_follows_a_shortest_path():
-    env = Nav2DEnv(batch_size=(128,), seed=4, max_steps=200)
+def test_the_released_2x2_footprint_covers_the_centre_and_the_cells_above_and_left():
+    """The released code paints [c - 1, c] on each axis, clipped at the border (written out
+    here cell by cell)."""
+    from torchrl_simmetric.envs.layouts import scatter_squares
+
+    centres = torch.tensor([[[0, 0], [5, 5], [9, 3], [0, 7]]])
+    painted = scatter_squares(centres, 2, 10, 10)[0]
+    expected = {(0, 0), (4, 4), (4, 5), (5, 4), (5, 5), (8, 2), (8, 3), (9, 2), (9, 3), (0, 6), (0, 7)}
+    assert {tuple(c) for c in painted.nonzero().tolist()} == expected
+
+
+def test_released_geometry_worlds_have_blocks_paths_and_the_released_density():
+    env = Nav2DEnv(num_obstacles=15, obstacle_diameter=2, batch_size=(256,), seed=6)
+    td = env.reset()
+    blocked = []
+    for i in range(256):
+        obstacles, agent, goal = decode(td["observation"][i])
+        assert python_bfs(obstacles, agent)[goal] >= 10, "a path exists and is at least the L1 bound"
+        blocked.append(obstacles.mean())
+        # every obstacle cell belongs to a 2 x 2 block or one clipped by the top / left border
+        for r, c in zip(*np.nonzero(obstacles)):
+            blocks = [(r0, c0) for r0 in (r - 1, r) for c0 in (c - 1, c)]
+            assert any(
+                obstacles[max(r0, 0) : r0 + 2, max(c0, 0) : c0 + 2].all()
+                and (r0 >= 0 or r == 0)
+                and (c0 >= 0 or c == 0)
+                for r0, c0 in blocks
+            )
+    assert 0.11 < float(np.mean(blocked)) < 0.15  # ~13 % of cells, as in the released code
+
+
+@pytest.mark.parametrize("diameter", [1, 2])
+def test_expert_follows_a_shortest_path(diameter):
+    env = Nav2DEnv(obstacle_diameter=diameter, batch_size=(128,), seed=4, max_steps=200)
     td = env.reset()
     dists = []
     for i in range(128):

@@ -34,6 +34,7 @@ def assert_sets(cfg, block):
         (("objective=fidelity_mse",), "fidelity_mse"),  # the default before session 20, by name
         (("env=point_mass", "objective=paper"), "paper"),
         (("preset=cpu",), "fidelity"),
+        (("preset=cpu_1x1",), "fidelity"),
         (("preset=point_mass_cpu",), "paper"),  # the preset switches the env inside its own defaults
         (("preset=paper",), "paper"),  # the paper's settings include phi's objective
         (("preset=point_mass_paper",), "paper"),
@@ -92,3 +93,39 @@ def test_psi_s_inverse_model_and_fresh_encoder_options_reach_what_they_build():
     assert w[1] > 5 * w_plain[1] and w[0] < 2 * w_plain[0]
     phi = build_encoder((3, 8, 8), settings.encoder, init="torch")
     assert phi.net[0].weight[:, 1].abs().max() <= 1.0 / (5**0.5) + 1e-6  # PyTorch's bound 1/sqrt(fan_in)
+
+
+def _flat(block, prefix=""):
+    for key, value in block.items():
+        if isinstance(value, dict):
+            yield from _flat(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+RELEASED = dict(_flat(OmegaConf.to_container(OmegaConf.load(ROOT / "configs" / "preset" / "released.yaml"))))
+
+
+@pytest.mark.parametrize("recipe", ["pretrain", "collect", "dqn_her", "reproduce"])
+@pytest.mark.parametrize("presets", ["released", "[cpu,released]"])
+def test_the_released_preset_composes_with_every_recipe_and_keeps_the_size_presets_sizes(recipe, presets):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(recipe, overrides=[f"preset={presets}"])
+    assert len(RELEASED) >= 12
+    for key, value in RELEASED.items():
+        if key != "defaults":
+            assert OmegaConf.select(cfg, key) == value, key
+    assert cfg.env.grid_size == (10 if "cpu" in presets else 20)
+    if recipe == "pretrain":
+        assert_sets(cfg, {k: v for k, v in objective_file("paper").items() if k != "steps"})
+
+
+def test_the_released_preset_reaches_the_dqn_loop():
+    from torchrl_simmetric.config import dqn_settings_from_config
+
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("dqn_her", overrides=["preset=[cpu,released]"])
+    settings, run = dqn_settings_from_config(cfg)
+    assert (settings.her_mode, settings.eps_schedule, settings.warmup_steps) == ("stored", "exponential", 0)
+    assert (settings.num_envs, settings.steps_per_batch, run.latent_scale) == (1, 1, "none")
+    assert settings.env_kwargs["obstacle_diameter"] == 2

@@ -28,9 +28,12 @@ from torchrl_simmetric.data.dataset import CODECS
 from torchrl_simmetric.data.nav2d_codec import goal_reached, sparse_goal_reward
 from torchrl_simmetric.data.point_mass_codec import WithinRadius as WithinRadius
 
-__all__ = ["GoalReplayBuffer", "goal_reached", "sparse_goal_reward", "HER_STRATEGIES"]
+__all__ = ["GoalReplayBuffer", "goal_reached", "sparse_goal_reward", "HER_MODES", "HER_STRATEGIES"]
 
 HER_STRATEGIES = tuple(s.value for s in HindsightStrategy)
+#: When goals are relabelled: ``sample`` (a share of every minibatch, at sample time) |
+#: ``stored`` (one relabelled copy of each finished episode, written beside it: the released code).
+HER_MODES = ("sample", "stored")
 
 
 class GoalReplayBuffer(HERReplayBuffer):
@@ -62,6 +65,14 @@ class GoalReplayBuffer(HERReplayBuffer):
         env_kwargs: the env's constructor arguments (the point mass's rendering and goal radius).
         strategy: ``"future"`` (default), ``"final"``, ``"episode"`` or ``"random"``.
         her_ratio: share of each batch that is relabelled (default 0.8).
+        mode: ``"sample"`` (default): relabel ``her_ratio`` of each minibatch at sample time, by
+            ``strategy``. ``"stored"``: as the authors' released code, every transition is
+            written as it comes, and when an episode ends one relabelled copy of it is written
+            too: its goal is the episode's final cell (``("next", "achieved_goal")`` of its last
+            transition), and it stops at the first transition that reaches that cell (nothing
+            when the episode starts there). Minibatches are then plain uniform samples
+            (``strategy`` and ``her_ratio`` unused), so at most half the stored transitions are
+            relabelled ones, and the first update may come after the first transition.
         batch_size: default sample size.
         device: where sampled batches are rendered.
         reward_fn: reward of a relabelled transition, called on the stored records (Nav2D:
@@ -79,10 +90,18 @@ class GoalReplayBuffer(HERReplayBuffer):
         env_kwargs: dict | None = None,
         strategy: str = "future",
         her_ratio: float = 0.8,
+        mode: str = "sample",
         batch_size: int | None = None,
         device: str | torch.device | None = None,
         reward_fn=None,
     ):
+        if mode not in HER_MODES:
+            raise ValueError(
+                f"unknown HER mode {mode!r}: choose one of {list(HER_MODES)} (sample: relabel at sample time; "
+                "stored: one relabelled copy of each episode, as the released code)."
+            )
+        if not 0.0 <= float(her_ratio) <= 1.0:
+            raise ValueError(f"her_ratio must lie in [0, 1], got {her_ratio} (the share of a minibatch relabelled).")
         if str(strategy) not in HER_STRATEGIES:
             raise ValueError(
                 f"unknown HER strategy {strategy!r}: choose one of {list(HER_STRATEGIES)} "
@@ -98,7 +117,7 @@ class GoalReplayBuffer(HERReplayBuffer):
         self.goal_fn, default_reward = self.codec.goal_reached, self.codec.goal_reward
         super().__init__(
             reward_fn=reward_fn if reward_fn is not None else default_reward,
-            her_ratio=her_ratio,
+            her_ratio=float(her_ratio) if mode == "sample" else 0.0,
             strategy=strategy,
             achieved_goal_key=("next", "achieved_goal"),
             storage=storage,
@@ -108,6 +127,7 @@ class GoalReplayBuffer(HERReplayBuffer):
         # must show the relabelled goal.
         self.decoder = self.codec.decoder(None, device=device, show_goal=True)
         self.env_name = env_name
+        self.mode = mode
         self._pending: dict[int, list[TensorDictBase]] = {}
         self._episodes_written = 0  # numbers the episodes of collectors that track no traj ids
 
@@ -121,6 +141,8 @@ class GoalReplayBuffer(HERReplayBuffer):
         if batch.ndim == 1:
             batch = batch.unsqueeze(0)
         done = batch.get(("next", "done")).reshape(batch.shape)
+        if self.mode == "stored":
+            return self._extend_stored(batch, done)
         self._check_not_refilled(done)
         written = 0
         for env in range(batch.shape[0]):
@@ -135,6 +157,44 @@ class GoalReplayBuffer(HERReplayBuffer):
             if start < batch.shape[1]:
                 self._pending.setdefault(env, []).append(batch[env, start:])
         return written
+
+    def _extend_stored(self, batch: TensorDictBase, done: torch.Tensor) -> int:
+        """``mode="stored"``: write every transition now; for each episode that ended, its
+        hindsight copy (:meth:`hindsight_copy`). The records of running episodes are kept aside
+        (encoded, so a refilled collector batch cannot change them) until they end."""
+        written = 0
+        for env in range(batch.shape[0]):
+            records = self._records(batch[env])
+            self.extend(records)
+            written += records.shape[0]
+            start = 0
+            for end in done[env].nonzero().flatten().tolist():
+                parts = self._pending.pop(env, []) + [records[start : end + 1]]
+                copy = self.hindsight_copy(torch.cat(parts) if len(parts) > 1 else parts[0])
+                if copy is not None:
+                    self.extend(copy)
+                    written += copy.shape[0]
+                start = end + 1
+            if start < records.shape[0]:
+                self._pending.setdefault(env, []).append(records[start:])
+        return written
+
+    def hindsight_copy(self, episode: TensorDictBase) -> TensorDictBase | None:
+        """The released code's relabelled copy of one episode's records ``[T]``: the goal set to
+        the final cell reached, reward, ``terminated`` and ``done`` recomputed, cut after the
+        first transition that reaches it; ``None`` if the episode starts on that cell."""
+        final = episode.get(("next", "achieved_goal"))[-1]
+        if "achieved_goal" in episode.keys() and bool((episode.get("achieved_goal")[0] == final).all()):
+            return None
+        copy = episode.clone()
+        copy.set("desired_goal", final.expand_as(copy.get("desired_goal")).clone())
+        reached = self.goal_fn(copy).reshape(-1)
+        copy = copy[: int(reached.to(torch.int8).argmax()) + 1]  # the last row reaches it, if none before
+        reached = self.goal_fn(copy)
+        copy.set(("next", "reward"), self.reward_fn(copy).to(copy.get(("next", "reward")).dtype))
+        copy.set(("next", "terminated"), reached)
+        copy.set(("next", "done"), reached | copy.get(("next", "truncated")))
+        return copy
 
     def _check_not_refilled(self, done: torch.Tensor) -> None:
         """Refuse a batch that lives in the memory of transitions still kept aside.
@@ -190,6 +250,9 @@ class GoalReplayBuffer(HERReplayBuffer):
         self._writer.load_state_dict(state_dict["writer"])
 
     def _sample(self, batch_size: int):
+        if self.mode == "stored":  # relabelled when stored: a plain uniform sample
+            data, info = super(HERReplayBuffer, self)._sample(batch_size)
+            return self.decoder(data), info
         data, info = super()._sample(batch_size)
         # TorchRL recomputed the reward of the relabelled rows; the episode end follows the
         # goal too: a transition that reaches its (new) goal must stop bootstrapping.

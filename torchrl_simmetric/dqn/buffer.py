@@ -26,6 +26,7 @@ def make_buffer(env: EnvBase, settings: DQNSettings) -> GoalReplayBuffer:
         env_kwargs=env.constructor_kwargs,
         strategy=settings.strategy,
         her_ratio=settings.her_ratio,
+        mode=settings.her_mode,
         device=settings.device,
     )
 
@@ -37,7 +38,9 @@ class EpisodeReplay:
     Minibatches are drawn :data:`DRAW_AHEAD` at a time (one buffer call pays the relabelling
     and rendering once) and kept until the buffer changes. The buffer only changes when an
     episode ends and is written whole, so a minibatch drawn ahead is distributed exactly like
-    one drawn at its update; the ones left when an episode is written are dropped.
+    one drawn at its update; the ones left when an episode is written are dropped. A buffer
+    that stores every transition as it comes (``mode="stored"``) changes with every batch:
+    then only the minibatches due before the next write are drawn (``next(due)``).
 
     Args:
         buffer: the HER buffer (:func:`make_buffer`).
@@ -59,11 +62,14 @@ class EpisodeReplay:
             self._drawn.clear()
         return written
 
-    def next(self) -> TensorDictBase:
-        """The next minibatch: relabelled, rendered, on the buffer's device."""
+    def next(self, due: int = DRAW_AHEAD) -> TensorDictBase:
+        """The next minibatch: relabelled, rendered, on the buffer's device. ``due``: the
+        updates still owed before the next write, this one included (how many a buffer that
+        changes with every write draws at once)."""
         if not self._drawn:
+            ahead = DRAW_AHEAD if self.buffer.mode == "sample" else max(1, min(int(due), DRAW_AHEAD))
             with self.clock("sample"):
-                drawn = self.buffer.sample(DRAW_AHEAD * self.batch_size)
+                drawn = self.buffer.sample(ahead * self.batch_size)
                 # Shuffled: TorchRL relabels the leading her_ratio share of the rows.
                 drawn = drawn[torch.randperm(drawn.shape[0], device=drawn.device)]
             self._drawn.extend(drawn.split(self.batch_size))

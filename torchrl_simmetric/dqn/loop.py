@@ -30,6 +30,7 @@ from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.dqn.buffer import EpisodeReplay, make_buffer
 from torchrl_simmetric.dqn.clock import NO_CLOCK
 from torchrl_simmetric.dqn.evaluate import TrainingEpisodes, greedy_success_rate
+from torchrl_simmetric.dqn.exploration import make_egreedy
 from torchrl_simmetric.dqn.model import make_q_actor
 from torchrl_simmetric.dqn.settings import DQNSettings
 from torchrl_simmetric.objectives import FusedSoftUpdate
@@ -68,14 +69,17 @@ def make_env(settings: DQNSettings, *, seed: int, num_envs: int | None = None, d
 
 
 def make_exploration(env: EnvBase, settings: DQNSettings) -> EGreedyModule:
-    """Epsilon-greedy, annealed linearly from ``eps_init`` to ``eps_end`` over ``eps_steps``."""
+    """Epsilon-greedy from ``eps_init`` towards ``eps_end``: linearly over ``eps_steps`` (the
+    paper), or ``eps_schedule="exponential"``, with ``eps_steps`` as the decay's scale (the
+    released code)."""
     # On the env's device: a policy with a buffer elsewhere makes the collector act with a copy
     # of it, whose epsilon the schedule would never reach.
-    return EGreedyModule(
+    return make_egreedy(
         env.action_spec,
         eps_init=settings.eps_init,
         eps_end=settings.eps_end,
-        annealing_num_steps=settings.eps_steps,
+        eps_steps=settings.eps_steps,
+        schedule=settings.eps_schedule,
         device=settings.device,
     )
 
@@ -272,14 +276,15 @@ def train_loop(
         with clock("bookkeeping"):
             episodes.add(batch)
 
-        # --- update: updates_per_step gradient steps per env step, once warmup_steps are stored
-        if len(replay) >= s.warmup_steps:
+        # --- update: updates_per_step gradient steps per env step, once warmup_steps (and at least
+        # one transition) are stored
+        if len(replay) >= max(s.warmup_steps, 1):
             if not warm:  # what the steps without updates cost, so that a benchmark can leave them out
                 warm = True
                 clock.snapshot("warmup", total=time.perf_counter() - started, env_steps=progress.steps)
             progress.updates_due += frames * s.updates_per_step
             while progress.updates_due >= 1:
-                progress.last_loss = update(replay.next())
+                progress.last_loss = update(replay.next(math.ceil(progress.updates_due)))
                 progress.updates_due -= 1
 
         # --- evaluate: greedy episodes on the fixed evaluation worlds, every eval_every steps and at the end

@@ -37,11 +37,14 @@ class DQNSettings:
     tau: float = 0.005  # paper: 0.005 (SoftUpdate)
     eps_init: float = 0.9  # paper: epsilon 0.9 -> 0.2 linearly over the first 10,000 steps
     eps_end: float = 0.2
-    eps_steps: int = 10_000
+    eps_steps: int = 10_000  # linear: steps to reach eps_end; exponential: the decay's scale
+    eps_schedule: str = "linear"  # paper: linear | exponential (released code: 0.2 + 0.7 exp(-t / 10,000))
     capacity: int = 1_000_000  # replay buffer transitions
     strategy: str = "final"  # HER goal: final (the paper's code) | future | episode | random
-    her_ratio: float = 0.8  # share of each minibatch relabelled
-    warmup_steps: int = 256  # transitions stored before the first update
+    her_ratio: float = 0.8  # share of each minibatch relabelled (her_mode=sample)
+    # sample: relabel her_ratio of each minibatch | stored: one relabelled copy of each episode (released code)
+    her_mode: str = "sample"
+    warmup_steps: int = 256  # transitions stored before the first update (0: from the first one stored)
     eval_every: int = 1000  # env steps between greedy evaluations (the recipe's default: 5_000)
     eval_episodes: int = 50  # fixed, seeded evaluation episodes
     seed: int = 0
