@@ -12,8 +12,9 @@ inits: [multi_step, single_step, none]
 seeds: [0, 1, 2, 3, 4]        # paper: 5 seeds
 n_jobs: 2                     # parallel DQN runs on this machine (joblib launcher)
 launcher: joblib              # the DQN multirun's Hydra launcher: joblib, or submitit_slurm on a cluster
-                              # (pip install hydra-submitit-launcher; its options through dqn_overrides,
-                              # e.g. dqn_overrides='[hydra.launcher.partition=gpu,hydra.launcher.gpus_per_node=1]')
+                              # (pip install -e ".[cluster]"; its options through dqn_overrides, e.g.
+                              # 'dqn_overrides=["hydra.launcher.partition=gpu","hydra.launcher.gpus_per_node=1"]');
+                              # submitit_local: the same path with the jobs as local processes
 pretrain_overrides: []        # extra overrides for recipes/pretrain.py
 dqn_overrides: []             # extra overrides for recipes/dqn_her.py
 seed: 0                       # of the pretraining run

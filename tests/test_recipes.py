@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from torchrl_simmetric.config import list_override
 from torchrl_simmetric.data import load_dataset
 
@@ -139,3 +141,41 @@ def test_collect_recipe_overwrite_of_the_working_directory_deletes_nothing(tmp_p
     assert proc.returncode != 0
     assert "working directory or one of its ancestors" in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_reproduce_runs_through_the_submitit_local_launcher(tmp_path):
+    """The cluster path (launcher=submitit_slurm) with jobs as local processes: the same code,
+    hydra-submitit-launcher's submitit_local."""
+    out = tmp_path / "rep_sub"
+    dqn = ["total_steps=40", "warmup_steps=20", "eval.every=40", "eval.episodes=2"]
+    proc = run_recipe(
+        "reproduce.py",
+        f"out_dir={out}",
+        "launcher=submitit_local",
+        "seeds=[0]",
+        "inits=[none,multi_step]",
+        *TINY_NAV2D,
+        list_override("pretrain_overrides", TINY_PRETRAIN),
+        list_override("dqn_overrides", dqn),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Submitit 'local' sweep" in proc.stdout + proc.stderr
+    assert sorted(p.name for p in (out / "dqn").iterdir()) == ["multi_step_0", "none_0"]
+    assert json.loads((out / "dqn" / "none_0" / "summary.json").read_text())["env_steps"] >= 40
+    assert set(json.loads((out / "results.json").read_text())) == {"none", "multi_step"}
+
+
+@pytest.mark.parametrize(
+    "override, phrase",
+    [
+        ("inits=[foo]", "inits must be distinct names among"),
+        ("inits=[none,none]", "inits must be distinct names among"),
+        ("seeds=[]", "seeds must be distinct non-negative integers"),
+        ("n_jobs=0", "n_jobs must be >= 1"),
+    ],
+)
+def test_reproduce_refuses_bad_inits_and_seeds_before_the_pretraining(tmp_path, override, phrase):
+    out = tmp_path / "rep"
+    proc = run_recipe("reproduce.py", f"out_dir={out}", override, "progress=false")
+    assert proc.returncode != 0 and phrase in proc.stderr
+    assert not out.exists()

@@ -34,10 +34,28 @@ def _run(cmd: list[str], threads: int | None = None) -> None:
     subprocess.run(cmd, check=True, env=env)
 
 
+INITS = ("multi_step", "single_step", "none")
+
+
+def check_reproduce(settings: ReproduceSettings) -> None:
+    """Refuse, before any stage runs, what would only fail after the pretraining."""
+    s = settings
+    unknown = [init for init in s.inits if init not in INITS]
+    if unknown or not s.inits or len(set(s.inits)) != len(s.inits):
+        raise ValueError(
+            f"inits must be distinct names among {list(INITS)}, got {list(s.inits)}: e.g. inits=[multi_step,none]."
+        )
+    if not s.seeds or len(set(s.seeds)) != len(s.seeds) or any(seed < 0 for seed in s.seeds):
+        raise ValueError(f"seeds must be distinct non-negative integers, got {list(s.seeds)}: e.g. seeds=[0,1,2].")
+    if s.n_jobs < 1:
+        raise ValueError(f"n_jobs must be >= 1, got {s.n_jobs} (parallel DQN runs on this machine).")
+
+
 def run_reproduce(settings: ReproduceSettings) -> dict:
     """Pretraining, the DQN multirun over inits x seeds, then Fig. 2 and the tables, into
     ``settings.out_dir``; returns the table (per init: AUC, final success, their standard errors)."""
     s = settings
+    check_reproduce(s)
     root = s.out_dir
     root.mkdir(parents=True, exist_ok=True)
     atomic_write_text(root / "config.yaml", s.config_yaml)
