@@ -24,6 +24,8 @@ frames_per_batch: 32_768
 
 
 batch_size: 128             # paper: 128
+side_by_side: false         # paper: psi first, then phi on the frozen psi | true: both trained together for
+                            # multi_step.steps, C from the psi being trained (the released code)
 single_step:                # psi + inverse model ID, eq. 5
   steps: 1_800              # paper: 500_000 (preset=paper); a cap: accuracy jumps from 0.25 to ~0.98
                             # after a plateau at chance, and stop_accuracy ends the stage there

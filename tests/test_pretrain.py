@@ -374,3 +374,54 @@ def test_from_run_trains_phi_on_the_data_psi_was_trained_on(tmp_path, dataset):
             config(f"single_step.from_run={bare}", "analysis.enabled=false", f"out_dir={tmp_path / 'never'}")
         )
     assert not (tmp_path / "never").exists()
+
+
+def test_side_by_side_trains_psi_and_phi_together_and_resumes_exactly(tmp_path, dataset):
+    """side_by_side=true (the released code): one stage, psi and phi for multi_step.steps each,
+    psi's forward term included; stopped halfway and resumed, it ends where an unbroken run does."""
+    base = [f"dataset={dataset}", "side_by_side=true", "single_step.forward_coef=0.8", "analysis.enabled=false"]
+    straight = run_pretraining_from_config(config(*base, "multi_step.steps=10", f"out_dir={tmp_path / 'a'}"))
+    run_pretraining_from_config(config(*base, "multi_step.steps=5", f"out_dir={tmp_path / 'b'}"))
+    run_pretraining_from_config(config(*base, "multi_step.steps=10", f"out_dir={tmp_path / 'b'}", "resume=true"))
+    assert straight["single_step"]["steps"] == straight["multi_step"]["steps"] == 10
+    assert straight["single_step"]["side_by_side"] and "loss_psi_forward" in straight["single_step"]
+    assert "loss_metric" in straight["multi_step"] and "accuracy" not in straight["multi_step"]
+    assert (tmp_path / "a" / "checkpoints" / "side_by_side.pt").exists()
+    for kind in ("single_step", "multi_step"):
+        a = load_encoder(tmp_path / "a", kind).state_dict()
+        b = load_encoder(tmp_path / "b", kind).state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a), kind
+    fresh = run_pretraining_from_config(
+        config(
+            f"dataset={dataset}",
+            "single_step.steps=1",
+            "multi_step.steps=1",
+            "analysis.enabled=false",
+            f"out_dir={tmp_path / 'c'}",
+        )
+    )
+    assert fresh["single_step"]["steps"] == 1
+    trained = load_encoder(tmp_path / "a", "single_step").state_dict()
+    once = load_encoder(tmp_path / "c", "single_step").state_dict()
+    assert any(not torch.equal(trained[k], once[k]) for k in trained)  # psi moved on during the stage
+
+
+def test_side_by_side_terms_reach_only_their_own_networks(dataset):
+    from torchrl_simmetric.data import load_dataset
+    from torchrl_simmetric.modules import CoordConvEncoder
+    from torchrl_simmetric.pretrain.settings import MultiStepSettings, SingleStepSettings
+    from torchrl_simmetric.pretrain.stages import multi_step_stage, side_by_side_stage, single_step_stage
+
+    torch.manual_seed(0)
+    rb = load_dataset(dataset, batch_size=16)
+    psi, phi = CoordConvEncoder((3, 8, 8), latent_dim=16), CoordConvEncoder((3, 8, 8), latent_dim=16)
+    psi_stage = single_step_stage(SingleStepSettings(forward_coef=0.8), psi, 4, rb.sample)
+    stage = side_by_side_stage(psi_stage, multi_step_stage(MultiStepSettings(), phi, psi, 4, rb.sample))
+    assert stage.loss_module.multi_step.base_encoder.module is psi  # C from the psi being trained
+    out = stage.loss_module(rb.sample())
+    assert {"loss_inverse", "loss_psi_forward", "loss_metric", "loss_forward"} <= set(out.keys())
+    out["loss_metric"].backward(retain_graph=True)
+    assert all(p.grad is None for p in psi.parameters()) and any(p.grad is not None for p in phi.parameters())
+    phi.zero_grad(set_to_none=True)
+    (out["loss_inverse"] + out["loss_psi_forward"]).backward()
+    assert all(p.grad is None for p in phi.parameters()) and any(p.grad is not None for p in psi.parameters())

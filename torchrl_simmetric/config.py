@@ -209,6 +209,7 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         single_step=single_step,
         multi_step=multi_step,
         batch_size=int(cfg.batch_size),
+        side_by_side=bool(cfg.get("side_by_side", False)),
         autocast=cfg.autocast,
         log_every=int(cfg.log_every),
         checkpoint_every=int(cfg.checkpoint_every),

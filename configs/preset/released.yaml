@@ -16,7 +16,8 @@ single_step:
   lr: 2e-4                  # paper stands (released: 1e-3)
 multi_step:
   base_scale: none          # released: C never normalised (this library: C / batch mean)
-  # gamma: 0.75, paper stands (released: 0.99); psi before phi, paper stands (released: side by side)
+  # gamma: 0.75, paper stands (released: 0.99, multi_step.gamma=0.99)
+# side_by_side: false, paper stands: psi first, then phi (released: side_by_side=true, C from the psi being trained)
 latent_scale: none          # released: the DQN takes the encoder's latents as they are
 exploration:
   schedule: exponential     # released: 0.2 + 0.7 exp(-t / 10,000) (the paper: linear over 10,000)

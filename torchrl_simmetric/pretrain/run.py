@@ -21,7 +21,13 @@ from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_to_mean_distance
 from torchrl_simmetric.pretrain.loop import Stage, train_stage
 from torchrl_simmetric.pretrain.settings import PretrainSettings
-from torchrl_simmetric.pretrain.stages import check_multi_step, multi_step_data, multi_step_stage, single_step_stage
+from torchrl_simmetric.pretrain.stages import (
+    check_multi_step,
+    multi_step_data,
+    multi_step_stage,
+    side_by_side_stage,
+    single_step_stage,
+)
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = ["PhiHooks", "run_pretraining"]
@@ -171,10 +177,9 @@ def _observations(rb: TensorDictReplayBuffer, batches: int, device: torch.device
     return torch.cat([rb.sample()["observation"] for _ in range(batches)]).to(device)
 
 
-def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks: PhiHooks | None) -> dict:
-    """phi trained on the frozen ``psi`` (or resumed), saved; returns its summary."""
+def _phi_stage(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks: PhiHooks | None):
+    """phi, built (and initialised as ``multi_step.init`` says), and its stage on ``psi``."""
     ms = settings.multi_step
-    psi.eval().requires_grad_(False)
     phi = build_encoder(run.observation_shape, settings.encoder, init="torch" if ms.init == "torch" else None)
     phi = phi.to(run.device)
     extras = multi_step_data(ms)  # the paper's targets need nothing beyond psi's batches
@@ -188,9 +193,33 @@ def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks
     stage = multi_step_stage(ms, phi, psi, run.num_actions, rb.sample)
     if phi_hooks is not None:
         stage.hooks += phi_hooks(psi=psi, phi=phi, run_dir=run.dir, env=run.env, total_steps=int(ms.steps))
+    return phi, stage
+
+
+def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks: PhiHooks | None) -> dict:
+    """phi trained on the frozen ``psi`` (or resumed), saved; returns its summary."""
+    psi.eval().requires_grad_(False)
+    phi, stage = _phi_stage(settings, psi, run, phi_hooks)
     record = run.train(stage)
     save_encoder(phi, run.dir / "multi_step_encoder.pt", kind="multi_step", env=run.env)
     return record
+
+
+def _side_by_side(settings: PretrainSettings, run: _Run) -> tuple[dict, dict]:
+    """``side_by_side=true``: psi and phi trained together (the released code), both saved;
+    returns psi's and phi's summaries (the stage's one record, each with its own terms)."""
+    psi = build_encoder(run.observation_shape, settings.encoder).to(run.device)
+    psi_stage = single_step_stage(settings.single_step, psi, run.num_actions, run.rb.sample)
+    psi_stage.stop_when = None  # psi trains as long as phi
+    phi, phi_stage = _phi_stage(settings, psi, run, None)
+    record = run.train(side_by_side_stage(psi_stage, phi_stage))
+    save_encoder(psi, run.dir / "single_step_encoder.pt", kind="single_step", env=run.env)
+    save_encoder(phi, run.dir / "multi_step_encoder.pt", kind="multi_step", env=run.env)
+    psi_terms = ("loss_inverse", "loss_psi_forward", "accuracy")
+    common = {"steps": record["steps"], "side_by_side": True, "dataset": str(Path(run.dataset).resolve())}
+    psi_record = {**common, **{k: v for k, v in record.items() if k in psi_terms}}
+    atomic_write_json(run.dir / "single_step_summary.json", psi_record)
+    return psi_record, {**common, **{k: v for k, v in record.items() if k not in psi_terms}}
 
 
 def run_pretraining(
@@ -223,6 +252,11 @@ def run_pretraining(
     print(f"autocast={settings.autocast} -> {autocast} ({autocast_reason})", flush=True)
     check_multi_step(settings.multi_step)  # builds the loss, the target updater and the hooks on stand-ins
     from_run = settings.single_step.from_run
+    if settings.side_by_side and from_run:
+        raise ValueError(
+            f"side_by_side=true trains psi alongside phi, but single_step.from_run={from_run} reuses a finished psi: "
+            "drop one of them."
+        )
     # a from_run psi's data must be found (or named by dataset=) before the run folder is made
     psi_data = _dataset_of_run(Path(from_run)) if from_run and not settings.data.dataset else None
     run_dir = open_run_dir()
@@ -237,11 +271,17 @@ def run_pretraining(
         "autocast": {"requested": settings.autocast, "used": autocast, "reason": autocast_reason},
     }
 
-    # 3. Single-step encoder psi: inverse dynamics (eq. 5).
-    psi, summary["single_step"] = _single_step(settings, run)
+    if settings.side_by_side:
+        # 3-4. psi and phi trained together, C from the psi being trained (the released code).
+        if phi_hooks is not None:
+            print("side_by_side=true: phi is measured at the end only (the yardstick needs a fixed psi)", flush=True)
+        summary["single_step"], summary["multi_step"] = _side_by_side(settings, run)
+    else:
+        # 3. Single-step encoder psi: inverse dynamics (eq. 5).
+        psi, summary["single_step"] = _single_step(settings, run)
 
-    # 4. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
-    summary["multi_step"] = _multi_step(settings, psi, run, phi_hooks)
+        # 4. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
+        summary["multi_step"] = _multi_step(settings, psi, run, phi_hooks)
 
     # 5. The summary.
     summary["wall_s"] = round(time.perf_counter() - started, 1)

@@ -152,6 +152,9 @@ class PretrainSettings:
     single_step: SingleStepSettings = field(default_factory=SingleStepSettings)
     multi_step: MultiStepSettings = field(default_factory=MultiStepSettings)
     batch_size: int = 128  # paper: 128
+    # paper: psi first, then phi on the frozen psi | True: both trained together for multi_step.steps,
+    # C from the psi being trained (the released code)
+    side_by_side: bool = False
     # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU with
     # amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16 is slower than fp32);
     # bf16 | none force it

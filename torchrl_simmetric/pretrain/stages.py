@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from torchrl_simmetric.modules import ForwardModel, GaussianForwardModel, InverseDynamicsHead
@@ -13,7 +14,14 @@ from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, R
 from torchrl_simmetric.pretrain.loop import Stage
 from torchrl_simmetric.pretrain.settings import MultiStepSettings, SingleStepSettings
 
-__all__ = ["check_multi_step", "multi_step_data", "multi_step_stage", "single_step_stage"]
+__all__ = [
+    "SideBySideLoss",
+    "check_multi_step",
+    "multi_step_data",
+    "multi_step_stage",
+    "side_by_side_stage",
+    "single_step_stage",
+]
 
 
 def single_step_stage(settings: SingleStepSettings, psi: nn.Module, num_actions: int, sample) -> Stage:
@@ -82,6 +90,45 @@ def multi_step_stage(settings: MultiStepSettings, phi: nn.Module, psi: nn.Module
             hooks.append(_model_reset(forward_model, optimizers["forward_model"], int(ms.reset_model_every)))
     updater = FusedSoftUpdate(loss, tau=float(ms.tau))
     return Stage("multi_step", loss, optimizers, sample, int(ms.steps), updater=updater, hooks=hooks)
+
+
+class SideBySideLoss(nn.Module):
+    """psi's and phi's losses on one batch, as the released code trains them: phi's base
+    distance C comes from the psi being trained (read without gradient, before this step's
+    update), not from a frozen one.
+
+    Outputs: psi's ``loss_inverse`` and ``accuracy``, its forward term as ``loss_psi_forward``
+    (phi's own forward model keeps ``loss_forward``), then phi's outputs. Each term's gradient
+    reaches only its own networks, so one backward of their sum trains both.
+    """
+
+    def __init__(self, single_step: nn.Module, multi_step: nn.Module):
+        super().__init__()
+        self.single_step, self.multi_step = single_step, multi_step
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        psi_out = self.single_step(tensordict)
+        out = {("loss_psi_forward" if key == "loss_forward" else key): value for key, value in psi_out.items()}
+        out.update(self.multi_step(tensordict).items())
+        return TensorDict(out, batch_size=[])
+
+
+def side_by_side_stage(psi_stage: Stage, phi_stage: Stage) -> Stage:
+    """One stage training psi and phi together (``side_by_side=true``, the released code) for
+    ``phi_stage.total_steps`` steps on ``phi_stage``'s batches; each keeps its optimisers, phi its
+    target updater and hooks. psi's step budget and early stop do not apply."""
+    optimizers = {f"single_step.{k}": v for k, v in psi_stage.optimizers.items()}
+    optimizers.update({f"multi_step.{k}": v for k, v in phi_stage.optimizers.items()})
+    loss = SideBySideLoss(psi_stage.loss_module, phi_stage.loss_module)
+    return Stage(
+        "side_by_side",
+        loss,
+        optimizers,
+        phi_stage.sample,
+        phi_stage.total_steps,
+        updater=phi_stage.updater,
+        hooks=phi_stage.hooks,
+    )
 
 
 def _model_reset(model: nn.Module, optimizer: torch.optim.Optimizer, every: int):
