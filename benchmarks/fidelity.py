@@ -1,4 +1,4 @@
-"""The fidelity yardstick of finished pretraining runs, one line each (issue 12's variant table).
+"""The fidelity yardstick of finished pretraining runs, one line each (the fidelity study's variant table).
 
     python benchmarks/fidelity.py RUN [RUN ...] [--states 8] [--cells 4]
     python benchmarks/fidelity.py RUN [RUN ...] --steps   # the yardstick against phi's steps

@@ -1,9 +1,7 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default (Nav2D 20 x 20: psi until 97 % accurate, then objective=fidelity, 500 phi steps) takes 14 min 7 s
-# in all on an idle 2-core AMD EPYC in fp32 (session 25: psi stopped at 250 steps, 171 s; phi 609 s; the analysis
-# 60 s; README "What the default run shows"; 17 min 24 s in session 24, before the encoder's chunked CPU pass);
-# with objective=paper (2,300 phi steps) 12.5 min with bf16 on an earlier CPU.
+# The default: Nav2D 20 x 20, psi until 97 % accurate, then objective=fidelity (500 phi steps); its time on
+# the reference CPU is on the docs' pretraining page.
 # preset=paper: the paper's settings and budget (phi by objective=paper).
 defaults:
   - _self_
@@ -11,7 +9,7 @@ defaults:
   - encoder: ${env}     # the architecture: configs/encoder/<env>.yaml
   - objective: ${env}   # phi's objective: nav2d -> fidelity, point_mass -> paper (configs/objective/);
                         # objective=paper | fidelity | fidelity_mse names one (fidelity*: Nav2D only;
-                        # fidelity_mse: the Nav2D default before session 20)
+                        # fidelity_mse: an earlier Nav2D default)
   - preset: default
   - override hydra/job_logging: stdout  # console only: no <recipe>.log file in the working directory
 

@@ -1,4 +1,4 @@
-"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity run of issue 4 (on 6 x 6)."""
+"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity run (on 6 x 6)."""
 
 import math
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
+from torchrl_simmetric.checkpoint import load_checkpoint
 from torchrl_simmetric.config import run_dqn_her_from_config
 from torchrl_simmetric.modules import CoordConvEncoder
 from torchrl_simmetric.pretrain import save_encoder
@@ -110,11 +111,10 @@ def test_encoder_for_another_grid_is_refused(tmp_path):
 
 
 def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
-    import torch
 
     out = tmp_path / "run"
     first = run_dqn_her_from_config(config("total_steps=60", f"out_dir={out}"))
-    saved = torch.load(out / "checkpoint.pt", weights_only=False)
+    saved = load_checkpoint(out / "checkpoint.pt", restore_rng=False)
     assert saved["steps"] == first["env_steps"] >= 60
     with pytest.raises(FileExistsError, match="pass resume=true"):
         run_dqn_her_from_config(config("total_steps=120", f"out_dir={out}"))
@@ -128,7 +128,7 @@ def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
     eps = history[-1]["epsilon"]
     assert eps == pytest.approx(0.9 - 0.7 * second["env_steps"] / 10_000, abs=1e-4)
     # The buffer's episodes came back and grew; the networks continued from the saved ones.
-    final = torch.load(out / "checkpoint.pt", weights_only=False)
+    final = load_checkpoint(out / "checkpoint.pt", restore_rng=False)
     n = len(saved["buffer"]["records"])
     assert len(final["buffer"]["records"]) > n
     assert (final["buffer"]["records"][:n] == saved["buffer"]["records"]).all()

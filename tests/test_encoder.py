@@ -27,8 +27,8 @@ def test_kaiming_keeps_the_signal_and_torch_init_shrinks_it():
         kaiming = spread(CoordConvEncoder(tuple(obs.shape[1:])), obs)
         torch.manual_seed(seed)
         torch_init = spread(CoordConvEncoder(tuple(obs.shape[1:]), init="torch"), obs)
-        # Fresh latents vary over states at order 0.1 (20 x 20 Nav2D: median std ~0.1; issue 13
-        # asks for 0.1-10 on every env, not met at the lower edge here).
+        # Fresh latents vary over states at order 0.1 (20 x 20 Nav2D: median std ~0.1; the aim
+        # is 0.1-10 on every env, not met at the lower edge here).
         assert 0.05 <= kaiming.median() <= 10, kaiming.median()
         assert (kaiming < 1e-6).float().mean() < 0.1  # a few dead ReLUs at most
         # PyTorch's default init: the signal shrinks layer after layer (~1e-3 after six).

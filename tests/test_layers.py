@@ -18,7 +18,6 @@ LAYERS = {
     "modules": 3,
     "objectives": 3,
     "config": 4,
-    "training": 4,  # the former path of pretrain.loop and precision, re-exported
     "pretrain": 4,
     "dqn": 4,
     "analysis": 5,

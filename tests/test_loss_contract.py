@@ -1,5 +1,5 @@
-"""InverseDynamicsLoss and RecursiveMetricLoss in any TorchRL pipeline (issue 13, requirements
-1-3): every action encoding TorchRL produces, any leading batch dims, and TorchRL's loss
+"""InverseDynamicsLoss and RecursiveMetricLoss in any TorchRL pipeline: every action encoding
+TorchRL produces, any leading batch dims, and TorchRL's loss
 conventions (out_keys, KeyErrors that say which set_keys fixes them, functional networks,
 target updaters, no value estimator, a base encoder that is used and never changed)."""
 

@@ -31,7 +31,7 @@ def assert_sets(cfg, block):
         ((), "fidelity"),
         (("env=point_mass",), "paper"),
         (("objective=paper",), "paper"),
-        (("objective=fidelity_mse",), "fidelity_mse"),  # the default before session 20, by name
+        (("objective=fidelity_mse",), "fidelity_mse"),  # an earlier default, by name
         (("env=point_mass", "objective=paper"), "paper"),
         (("preset=cpu",), "fidelity"),
         (("preset=cpu_1x1",), "fidelity"),

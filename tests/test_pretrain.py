@@ -10,6 +10,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_simmetric import load_encoder
+from torchrl_simmetric.checkpoint import load_checkpoint
 from torchrl_simmetric.config import pretrain_settings_from_config, run_pretraining_from_config
 from torchrl_simmetric.data import CollectionSettings, collect_dataset
 
@@ -199,7 +200,7 @@ def test_a_nan_loss_stops_training_naming_the_step_and_keeps_the_last_good_check
             stage, device=torch.device("cpu"), checkpoint_path=path, log_every=5, checkpoint_every=5, progress=False
         )
     assert len(calls) == 10  # noticed at the next logging step, not later
-    saved = torch.load(path, weights_only=False)
+    saved = load_checkpoint(path, restore_rng=False)
     assert saved["step"] == 5 and torch.isfinite(saved["loss_module"]["w"]).all()
     assert not torch.isfinite(module.w).all()  # the NaN did reach the parameters: the checkpoint is what is left
 
@@ -233,7 +234,7 @@ def test_a_stop_condition_ends_the_stage_at_its_first_window_and_resume_trains_n
     first = stage(200)
     record = train(first, progress=False)
     assert record["steps"] == expected and record["stopped_early"] is True
-    assert torch.load(tmp_path / "toy.pt", weights_only=False)["step"] == expected  # checkpointed where it stopped
+    assert load_checkpoint(tmp_path / "toy.pt", restore_rng=False)["step"] == expected  # checkpointed where it stopped
     again = stage(400)
     resumed = train(again, progress=False, resume=True)
     assert resumed["steps"] == expected and resumed["stopped_early"] is True

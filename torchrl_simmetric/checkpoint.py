@@ -11,9 +11,13 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from torchrl_simmetric.utils import atomic_save
+from torchrl_simmetric.utils import ArtifactError, load_checked, save_checked
 
-__all__ = ["load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+__all__ = ["CHECKPOINT_FORMAT", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+
+#: The checkpoint format: the state dict inside a content-checked file (:func:`save_checked`).
+#: Checkpoints of 0.1.x (plain ``torch.save``, no format) are still read.
+CHECKPOINT_FORMAT = "torchrl_simmetric.checkpoint/2"
 
 
 def rng_state() -> dict:
@@ -40,8 +44,8 @@ def set_rng_state(state: Mapping) -> None:
 
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping) -> None:
-    """Save ``state`` with the RNG states added (:func:`rng_state`), atomically: a crash never
-    leaves half a file.
+    """Save ``state`` with the RNG states added (:func:`rng_state`), atomically (a crash never
+    leaves half a file) and with a content hash (:func:`load_checkpoint` refuses a changed file).
 
     Examples:
         >>> import tempfile
@@ -54,15 +58,22 @@ def save_checkpoint(path: str | os.PathLike, state: Mapping) -> None:
         >>> torch.equal(torch.rand(2), drawn)  # the RNG is back where it was saved
         True
     """
-    atomic_save({**state, **rng_state()}, path)
+    save_checked({**state, **rng_state()}, path, format=CHECKPOINT_FORMAT)
 
 
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """The state saved by :func:`save_checkpoint` at ``path``, its RNG states restored.
+def load_checkpoint(
+    path: str | os.PathLike, *, restore_rng: bool = True, recreate: str = "start the run again with resume=false"
+) -> dict:
+    """The state saved by :func:`save_checkpoint` at ``path``, its RNG states restored (unless
+    ``restore_rng=False``: to read a checkpoint without resuming from it).
 
     Loaded on the CPU: the RNG states must stay CPU tensors, and ``load_state_dict`` moves the
-    rest to where the modules are.
+    rest to where the modules are. A corrupt or changed file raises
+    :class:`~torchrl_simmetric.utils.ArtifactError` naming it and ``recreate``.
     """
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    set_rng_state(state)
+    state, _ = load_checked(path, formats=(CHECKPOINT_FORMAT,), recreate=recreate)
+    if not isinstance(state, dict) or "torch_rng" not in state:
+        raise ArtifactError(f"{path} is not a torchrl-simmetric checkpoint; {recreate}.")
+    if restore_rng:
+        set_rng_state(state)
     return state

@@ -1,14 +1,20 @@
-"""Small shared helpers: atomic file writes."""
+"""Small shared helpers: atomic file writes, and torch files that carry a content hash."""
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 from pathlib import Path
 
 import torch
 
-__all__ = ["atomic_save", "atomic_write_json", "atomic_write_text"]
+__all__ = ["ArtifactError", "atomic_save", "atomic_write_json", "atomic_write_text", "load_checked", "save_checked"]
+
+
+class ArtifactError(RuntimeError):
+    """A saved encoder or checkpoint is corrupt, truncated or not this library's."""
 
 
 def _tmp_path(path: Path) -> Path:
@@ -38,3 +44,46 @@ def atomic_save(obj, path: str | os.PathLike) -> None:
     tmp = _tmp_path(path)
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+def save_checked(payload, path: str | os.PathLike, *, format: str) -> None:
+    """Save ``payload`` with ``torch.save`` inside a wrapper that records its SHA-256 and
+    ``format``, atomically: :func:`load_checked` refuses the file if one byte of it changed."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    atomic_save({"format": format, "sha256": hashlib.sha256(data).hexdigest(), "payload": data}, path)
+
+
+def load_checked(path: str | os.PathLike, *, formats: tuple[str, ...], recreate: str):
+    """The payload :func:`save_checked` wrote at ``path``, after checking its hash, and the
+    format it was saved as: ``(payload, format)``. A file saved without the wrapper (an older
+    release) comes back as it is, with format ``None``.
+
+    Raises:
+        ArtifactError: the file cannot be read, fails its hash, or has a format not in
+            ``formats``; the message names the file and ``recreate`` (the command that makes it again).
+    """
+    path = Path(path)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # corrupt bytes surface as many exception types
+        raise ArtifactError(
+            f"{path} is corrupt or truncated ({type(err).__name__}: {str(err)[:120]}); recreate it: {recreate}"
+        ) from None
+    if not (isinstance(blob, dict) and "sha256" in blob and "payload" in blob):
+        return blob, None  # written before files carried a hash: the caller checks what it holds
+    data = blob["payload"]
+    if not isinstance(data, bytes) or hashlib.sha256(data).hexdigest() != blob["sha256"]:
+        raise ArtifactError(
+            f"{path} fails its content check (the file changed since it was written); recreate it: {recreate}"
+        )
+    if blob.get("format") not in formats:
+        raise ArtifactError(
+            f"{path} holds format {blob.get('format')!r}, this version reads {list(formats)}: recreate it: {recreate}"
+        )
+    try:
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+    except Exception as err:
+        raise ArtifactError(f"{path} is corrupt ({type(err).__name__}); recreate it: {recreate}") from None
+    return payload, blob["format"]

@@ -1,6 +1,6 @@
 # @package _global_
-# phi's objective chosen by the fidelity measurements (issue 12; README "Fidelity"), Nav2D only,
-# the default there since session 20 (configs/objective/nav2d.yaml): exact successor observations
+# phi's objective chosen by the fidelity measurements (docs: fidelity), Nav2D only, the default
+# there (configs/objective/nav2d.yaml): exact successor observations
 # instead of P (eq. 2 without a model); one-obstacle pairs (the obstacle at L1 distance d from the
 # agent with probability ~ 1/d) and one-move pairs as loss terms of their own with a log error
 # (each pair's relative miss counts alike, however small its distance), on 32 samples' partners
@@ -9,12 +9,7 @@
 # objective=fidelity_mse is the previous default (mse pairs on uniform cells, weight 10).
 #   python recipes/pretrain.py objective=fidelity
 multi_step:
-  steps: 500                # deviation (session 24; 300 in sessions 21-23): on 20 x 20 with the [z, z' - z] psi,
-                            # worst |log2| over 4 runs 1.01 / 0.90 / 0.58 / 0.74 at 300 steps, 0.57 / 0.41 / 0.43 /
-                            # 0.87 at 500; the whole run 17 min 24 s on an idle 2-core AMD EPYC (600: 20 min 20 s,
-                            # over the 20-minute budget; README "Fidelity"), 14 min 7 s since session 25's
-                            # chunked CPU pass (700 steps ~18 min, estimated: README "Past 600 phi steps").
-                            # objective=paper: 2,300; paper: 500,000 (preset=paper)
+  steps: 500                # deviation: paper 500,000 (preset=paper); objective=paper: 2,300 (docs: fidelity)
   targets: successors       # deviation: paper latent_model
   lr: 1e-3                  # deviation: paper 1e-4
   tau: 0.05                 # deviation: paper 0.005

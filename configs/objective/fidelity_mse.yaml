@@ -1,11 +1,11 @@
 # @package _global_
-# The Nav2D default of sessions 12-19 (README "Fidelity"), kept by name to repeat the numbers
-# measured with it (the session-18 cpu-preset Fig. 2 among them); Nav2D only:
+# An earlier Nav2D default (docs: fidelity), kept by name to repeat the numbers measured with it
+# (an earlier cpu-preset Fig. 2 among them); Nav2D only:
 # exact successor observations instead of P (eq. 2 without a model), one-obstacle and one-move
 # pairs as loss terms of their own (weight 10 each, on 32 samples' partners per batch), a
 # 10x faster learner and target, and a phi that starts near 0 (PyTorch's default init: its
 # latents vary ~1e-3), so that it grows only the distances the targets ask for.
-# Replaced as the default in session 20 by configs/objective/fidelity.yaml (log pair error, pairs near the agent).
+# Replaced as the default by configs/objective/fidelity.yaml (log pair error, pairs near the agent).
 #   python recipes/pretrain.py objective=fidelity_mse
 multi_step:
   steps: 600                # deviation: 2,300 with objective=paper (a step costs ~2-2.6x: 600 take about

@@ -22,3 +22,4 @@ collector:                # DQN's collector (recipes/dqn_her.py)
 eval:
   every: 10_000
   episodes: 100
+latent_scale: none          # the paper: the DQN takes the encoder's latents as they are

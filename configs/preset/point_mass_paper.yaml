@@ -25,3 +25,4 @@ collector:
 eval:
   every: 10_000
   episodes: 100
+latent_scale: none          # the paper: the DQN takes the encoder's latents as they are

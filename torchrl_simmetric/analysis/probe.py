@@ -1,6 +1,6 @@
 """The yardstick against training steps: phi measured against the exact fixed point of eq. 2
 on its psi every few hundred steps of its stage, so that a run shows whether its budget
-limits its fidelity (issue 12: "show the yardstick against steps").
+limits its fidelity.
 
 The exact side (the solves) is computed once per run (:func:`yardstick_reference`); each
 measurement then only encodes a few hundred images. :func:`yardstick_hooks` makes the hook for

@@ -74,7 +74,7 @@ class CoordConvEncoder(nn.Module):
             (a fresh Nav2D encoder's latents vary over states with a median std of ~0.12).
             ``"torch"``: PyTorch's default layer init, which shrinks the signal ~2.4x per
             layer: fresh latents vary with std ~5e-4 and ~30 % of them are constant (this
-            project's encoders before issue 13; its psi sat at chance for ~1,100 steps).
+            project's earlier default; its psi sat at chance for ~1,100 steps).
 
     Attributes:
         cpu_chunk: how many states go through the convolutions at once on a CPU; a larger batch

@@ -66,7 +66,7 @@ class InverseDynamicsHead(nn.Module):
         inputs (with a warning: that state dict may be of the other parametrisation)."""
         warnings.warn(
             "this inverse model's state dict does not record what its MLP reads (written before "
-            f"the head kept it); loaded as inputs={self.inputs!r}. Checkpoints before session 23 "
+            f"the head kept it); loaded as inputs={self.inputs!r}. Checkpoints that predate the record "
             "were all inputs='pair' (pretraining: single_step.head_inputs=pair).",
             stacklevel=3,
         )

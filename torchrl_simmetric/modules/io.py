@@ -12,7 +12,7 @@ from torch import nn
 
 from torchrl_simmetric.modules.encoder import CoordConvEncoder
 from torchrl_simmetric.modules.mlp_encoder import MLPEncoder
-from torchrl_simmetric.utils import atomic_save
+from torchrl_simmetric.utils import ArtifactError, load_checked, save_checked
 
 __all__ = [
     "DATA_INIT_STATES",
@@ -27,7 +27,12 @@ __all__ = [
 
 #: The two encoders a pretraining run trains: psi (inverse dynamics) and phi (the metric).
 ENCODER_KINDS = ("single_step", "multi_step")
-ENCODER_FORMAT = "torchrl_simmetric.encoder/1"
+#: Encoder files: version 2 carries a content hash (:func:`~torchrl_simmetric.utils.save_checked`);
+#: version 1 files (0.1.x, no hash) are still read.
+ENCODER_FORMAT = "torchrl_simmetric.encoder/2"
+_ENCODER_FORMAT_V1 = "torchrl_simmetric.encoder/1"
+#: How to make an encoder file again.
+_RECREATE = "run `python recipes/pretrain.py out_dir=<run> resume=true` after deleting the file, or a new run"
 # Saved encoders name their class; files written before the name was saved are CoordConv ones.
 _CLASSES = {"CoordConvEncoder": CoordConvEncoder, "MLPEncoder": MLPEncoder}
 
@@ -38,7 +43,7 @@ def save_encoder(encoder: nn.Module, path: str | os.PathLike, *, kind: str, env:
     name = type(encoder).__name__
     if name not in _CLASSES:
         raise TypeError(f"save_encoder saves {sorted(_CLASSES)}, got {name}.")
-    atomic_save(
+    save_checked(
         {
             "format": ENCODER_FORMAT,
             "kind": kind,
@@ -48,6 +53,7 @@ def save_encoder(encoder: nn.Module, path: str | os.PathLike, *, kind: str, env:
             "env": env,
         },
         path,
+        format=ENCODER_FORMAT,
     )
 
 
@@ -72,9 +78,9 @@ def load_encoder(run_dir: str | os.PathLike, kind: str = "multi_step", *, device
             f"no {kind} encoder at {path}: pass the out_dir of a finished `python "
             "recipes/pretrain.py` run (it writes single_step_encoder.pt and multi_step_encoder.pt)."
         )
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(blob, dict) or blob.get("format") != ENCODER_FORMAT:
-        raise ValueError(f"{path} is not an encoder saved by torchrl-simmetric.")
+    blob, _ = load_checked(path, formats=(ENCODER_FORMAT,), recreate=_RECREATE)
+    if not isinstance(blob, dict) or blob.get("format") not in (ENCODER_FORMAT, _ENCODER_FORMAT_V1):
+        raise ArtifactError(f"{path} is not an encoder saved by torchrl-simmetric; {_RECREATE}.")
     encoder = _CLASSES[blob.get("encoder_class", "CoordConvEncoder")](**blob["encoder_config"])
     encoder.load_state_dict(blob["state_dict"])
     encoder.env = blob["env"]
