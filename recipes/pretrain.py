@@ -12,11 +12,12 @@ import time
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from torchrl_simmetric.analysis.probe import yardstick_hooks
 from torchrl_simmetric.analysis.report import analyse_run, analysis_options
 from torchrl_simmetric.config import run_pretraining_from_config
+from torchrl_simmetric.folders import finished_summary, stamp_summary
 from torchrl_simmetric.utils import atomic_write_json
 
 
@@ -24,6 +25,11 @@ def pretrain_and_analyse(cfg: DictConfig) -> dict:
     """The recipe: the two encoders, then (``analysis.enabled``) what they attend to, recorded
     in the run's ``summary.json``; returns the summary."""
     started = time.perf_counter()
+    if cfg.resume:  # a finished run with these settings: nothing to do (reproduce.py relies on it)
+        done = finished_summary(cfg.out_dir, "pretrain", OmegaConf.to_container(cfg, resolve=True))
+        if done is not None:
+            print(f"{cfg.out_dir} holds this run, finished: nothing to do", flush=True)
+            return done
     # 1. data (a dataset folder, or one collected first), 2. psi by inverse dynamics,
     # 3. phi by the recursive metric on frozen psi: torchrl_simmetric.pretrain.run_pretraining.
     # With analysis.yardstick_every, phi is measured against the exact metric as it trains.
@@ -39,7 +45,7 @@ def pretrain_and_analyse(cfg: DictConfig) -> dict:
     # run without summary.json is unfinished for recipes/reproduce.py).
     head = {key: value for key, value in summary.items() if key not in ("wall_s", "config")}
     wall_s = round(time.perf_counter() - started, 1)
-    summary = {**head, "analysis": analysis, "wall_s": wall_s, "config": summary["config"]}
+    summary = stamp_summary(run_dir, {**head, "analysis": analysis, "wall_s": wall_s, "config": summary["config"]})
     atomic_write_json(run_dir / "summary.json", summary)
     return summary
 

@@ -11,6 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_simmetric.data import CollectionSettings, collect_dataset
 from torchrl_simmetric.dqn import DQNRun, DQNSettings, run_dqn_her
+from torchrl_simmetric.folders import finished_summary, open_run_folder
 from torchrl_simmetric.pretrain import (
     DataSettings,
     MultiStepSettings,
@@ -65,20 +66,23 @@ def to_yaml(cfg: DictConfig) -> str:
     return OmegaConf.to_yaml(cfg, resolve=True)
 
 
-def open_run_dir(cfg: DictConfig, *, resume_needs_run: bool = False):
-    """The recipe's ``out_dir``, created, with the resolved config written into it. A folder
-    that already holds a run is refused unless ``cfg.resume``; with ``resume_needs_run``,
-    ``resume=true`` on a folder that holds no run (no ``config.yaml``) is refused too."""
+def open_run_dir(cfg: DictConfig, *, kind: str, resume_needs_run: bool = False):
+    """The recipe's ``out_dir``, claimed for a ``kind`` run (``"pretrain"``, ``"dqn_her"``) with
+    the resolved config written into it (:func:`torchrl_simmetric.folders.open_run_folder`). A
+    folder that already holds a run is refused unless ``cfg.resume``, and then unless it holds a
+    run of that kind with the same results-deciding settings; with ``resume_needs_run``,
+    ``resume=true`` on a folder that holds no run (no ``config.yaml``) is refused too. Nothing is
+    written before every check has passed."""
     run_dir = Path(cfg.out_dir)
-    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.resume:
-        raise FileExistsError(f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir.")
     if cfg.resume and resume_needs_run and not (run_dir / "config.yaml").exists():
         raise FileNotFoundError(
             f"resume=true, but {run_dir} holds no run to continue (no config.yaml, no checkpoints): check "
             "out_dir, or drop resume=true to start a new run there."
         )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
+    config = OmegaConf.to_container(cfg, resolve=True)
+    text = to_yaml(cfg)
+    open_run_folder(run_dir, kind, config, resume=bool(cfg.resume))
+    atomic_write_text(run_dir / "config.yaml", text)
     return run_dir
 
 
@@ -156,7 +160,12 @@ def run_dqn_her_from_config(cfg: DictConfig) -> dict:
     ``configs/dqn_her.yaml`` config, in the run folder ``cfg.out_dir``
     (:func:`open_run_dir`); returns the summary."""
     settings, run = dqn_settings_from_config(cfg)
-    return run_dqn_her(settings, run, open_run_dir=lambda: open_run_dir(cfg))
+    if cfg.resume:  # a finished run with these settings: nothing to do (a rerun sweep relies on it)
+        done = finished_summary(cfg.out_dir, "dqn_her", OmegaConf.to_container(cfg, resolve=True))
+        if done is not None:
+            print(f"{cfg.out_dir} holds this run, finished: nothing to do", flush=True)
+            return done
+    return run_dqn_her(settings, run, open_run_dir=lambda: open_run_dir(cfg, kind="dqn_her"))
 
 
 def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
@@ -230,7 +239,7 @@ def run_pretraining_from_config(cfg: DictConfig, *, write_summary: bool = True, 
     settings = pretrain_settings_from_config(cfg)
     return run_pretraining(
         settings,
-        open_run_dir=lambda: open_run_dir(cfg, resume_needs_run=True),
+        open_run_dir=lambda: open_run_dir(cfg, kind="pretrain", resume_needs_run=True),
         write_summary=write_summary,
         phi_hooks=phi_hooks,
     )

@@ -25,15 +25,31 @@ Examples:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from torchrl_simmetric.utils import atomic_write_json
 
-__all__ = ["MARKER_FILE", "FolderError", "check_replaceable", "read_marker", "replace_folder", "write_marker"]
+__all__ = [
+    "EXTENDING",
+    "MARKER_FILE",
+    "FolderError",
+    "check_replaceable",
+    "check_resume",
+    "finished_summary",
+    "open_run_folder",
+    "read_marker",
+    "replace_folder",
+    "run_settings",
+    "settings_hash",
+    "stamp_summary",
+    "write_marker",
+]
 
 #: The marker's file name, inside the folder it describes.
 MARKER_FILE = ".torchrl_simmetric.json"
@@ -135,3 +151,163 @@ def replace_folder(new: str | os.PathLike, dest: str | os.PathLike) -> None:
         os.replace(aside, dest)
         raise
     shutil.rmtree(aside, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------- run folders
+#: The run-folder marker's format version (recipes' out_dir).
+RUN_FORMAT = 1
+#: Settings that only extend or observe a run: they may differ when it resumes (a key, or a
+#: group whose every key is such a setting).
+EXTENDING = (
+    "out_dir",
+    "resume",
+    "progress",
+    "logger",
+    "log_every",
+    "checkpoint_every",
+    "device",
+    "analysis",
+    "total_steps",
+    "single_step.steps",
+    "multi_step.steps",
+    "eval",
+    "seeds",
+    "inits",
+    "n_jobs",
+    "launcher",
+)
+
+
+def _flatten(config: Mapping, prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(_flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def run_settings(config: Mapping, extending: tuple[str, ...] = EXTENDING) -> dict[str, Any]:
+    """The settings of a recipe's resolved ``config`` that decide its results: every key,
+    flattened (``"multi_step.gamma"``), but those in ``extending`` (or under one of them)."""
+    return {
+        key: value
+        for key, value in sorted(_flatten(config).items())
+        if not any(key == e or key.startswith(e + ".") for e in extending)
+    }
+
+
+def settings_hash(settings: Mapping) -> str:
+    """A short SHA-256 of ``settings`` (:func:`run_settings`), independent of key order."""
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _recorded_settings(run_dir: Path) -> tuple[str | None, dict | None]:
+    """The kind and settings a run folder records: its marker's, or (a run written before
+    markers) those of its ``config.yaml``, its kind told by the keys only one recipe has."""
+    marker = read_marker(run_dir)
+    if marker is not None and "settings" in marker:
+        return marker["kind"], marker["settings"]
+    config_path = run_dir / "config.yaml"
+    if not config_path.exists():
+        return (marker or {}).get("kind"), None
+    import yaml  # a dependency of hydra-core; only needed for runs written before markers
+
+    config = yaml.safe_load(config_path.read_text()) or {}
+    kind = next((k for key, k in _KIND_KEYS if key in config), None)
+    return kind, run_settings(config)
+
+
+#: A key only one recipe's config has, and that recipe's kind.
+_KIND_KEYS = (("pretrain_overrides", "reproduce"), ("single_step", "pretrain"), ("buffer", "dqn_her"))
+
+
+def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> None:
+    """Refuse to resume ``run_dir`` as a ``kind`` run with ``settings`` unless it holds a run of
+    that kind whose recorded settings are the same (:data:`EXTENDING` ones aside), naming each
+    key that differs with both values."""
+    run_dir = Path(run_dir)
+    recorded_kind, recorded = _recorded_settings(run_dir)
+    if recorded_kind is not None and recorded_kind != kind:
+        raise FolderError(
+            f"resume=true, but {run_dir} holds a {recorded_kind} run, not a {kind} run: check out_dir "
+            "(nothing was changed there)."
+        )
+    if recorded is None:
+        return
+    keys = sorted(set(recorded) | set(settings))
+    missing = object()
+    differ = [k for k in keys if recorded.get(k, missing) != settings.get(k, missing)]
+    if differ:
+
+        def shown(value):
+            return "(unset)" if value is missing else repr(value)
+
+        lines = [
+            f"  {k}: {shown(recorded.get(k, missing))} there, {shown(settings.get(k, missing))} now" for k in differ
+        ]
+        raise FolderError(
+            f"resume=true, but {run_dir} was run with other settings that change its results:\n"
+            + "\n".join(lines[:12])
+            + ("\n  ..." if len(lines) > 12 else "")
+            + "\nResume with the recorded settings, or start a new run in another out_dir (nothing was changed there)."
+        )
+
+
+def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, resume: bool) -> Path:
+    """Check, then claim ``run_dir`` for a ``kind`` recipe run with the resolved ``config``:
+    a new run needs an absent or empty folder; ``resume`` needs a run of the same kind with the
+    same results-deciding settings (:func:`check_resume`). Only when every check has passed is
+    the marker written (kind, format, :func:`settings_hash`, the settings) and a previous
+    ``summary.json`` moved aside to ``summary.previous.json`` (the run is unfinished until it
+    writes a new one, :func:`stamp_summary`)."""
+    run_dir = Path(run_dir)
+    settings = run_settings(config)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise FolderError(f"out_dir={run_dir} is a file: choose a folder.")
+    holds = run_dir.exists() and any(run_dir.iterdir())
+    if holds and not resume:
+        raise FolderError(f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir.")
+    if holds:
+        check_resume(run_dir, kind, settings)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_marker(run_dir, kind, format_version=RUN_FORMAT, settings_hash=settings_hash(settings), settings=settings)
+    summary = run_dir / "summary.json"
+    if summary.exists():
+        os.replace(summary, run_dir / "summary.previous.json")
+    return run_dir
+
+
+def stamp_summary(run_dir: str | os.PathLike, summary: Mapping) -> dict:
+    """``summary`` with the run's settings hash, to be written last: a folder is finished when
+    its summary carries the hash its marker records (:func:`finished_summary`)."""
+    marker = read_marker(run_dir) or {}
+    return {**summary, "settings_hash": marker.get("settings_hash")}
+
+
+#: Keys a finished run's recorded config may differ in and still count as the same run.
+_SAME_RUN_IGNORES = ("out_dir", "resume", "progress")
+
+
+def finished_summary(run_dir: str | os.PathLike, kind: str, config: Mapping) -> dict | None:
+    """The summary of a finished ``kind`` run in ``run_dir`` made with ``config``, or ``None``
+    if it is not finished (no summary; a summary that does not carry the settings hash its
+    marker records, i.e. stale or from an interrupted resume; or one written for another
+    config, e.g. fewer steps). Raises :class:`FolderError` if the folder holds another kind of
+    run or one with other results-deciding settings (:func:`check_resume`)."""
+    run_dir = Path(run_dir)
+    settings = run_settings(config)
+    if (run_dir / "summary.json").exists() or read_marker(run_dir) is not None:
+        check_resume(run_dir, kind, settings)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    marker = read_marker(run_dir) or {}
+    recorded = marker.get("settings_hash")
+    if recorded is None or summary.get("settings_hash") != recorded or recorded != settings_hash(settings):
+        return None
+    same = run_settings(summary.get("config") or {}, _SAME_RUN_IGNORES) == run_settings(config, _SAME_RUN_IGNORES)
+    return summary if same else None

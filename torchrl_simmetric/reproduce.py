@@ -15,8 +15,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import yaml
+
 from torchrl_simmetric.analysis.curves import aggregate, load_histories, plot_figure2, results_table, summarise
 from torchrl_simmetric.config import ReproduceSettings
+from torchrl_simmetric.folders import open_run_folder
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
 
 __all__ = ["run_reproduce"]
@@ -57,25 +60,27 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
     s = settings
     check_reproduce(s)
     root = s.out_dir
-    root.mkdir(parents=True, exist_ok=True)
+    # A rerun continues the same comparison: the folder must hold one with the same settings
+    # (more seeds or inits extend it).
+    open_run_folder(root, "reproduce", yaml.safe_load(s.config_yaml), resume=True)
     atomic_write_text(root / "config.yaml", s.config_yaml)
     common = list(s.common)
     pretrain_dir = root / "pretrain"
 
-    # 1-2. Data and the two encoders (resumable: a finished stage is skipped).
-    if not (pretrain_dir / "summary.json").exists():
-        _run(
-            [
-                sys.executable,
-                str(RECIPES / "pretrain.py"),
-                *common,
-                f"seed={s.seed}",
-                f"out_dir={pretrain_dir}",
-                f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
-                f"progress={str(s.progress).lower()}",
-                *s.pretrain_overrides,
-            ]
-        )
+    # 1-2. Data and the two encoders. Always run: pretrain.py checks a finished folder against
+    # these settings (refusing other ones) and returns at once when it holds this run.
+    _run(
+        [
+            sys.executable,
+            str(RECIPES / "pretrain.py"),
+            *common,
+            f"seed={s.seed}",
+            f"out_dir={pretrain_dir}",
+            f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
+            f"progress={str(s.progress).lower()}",
+            *s.pretrain_overrides,
+        ]
+    )
 
     # 3. DQN+HER for every init x seed, one Hydra multirun (resume=true: rerunning the command
     # continues killed runs from their checkpoints and only re-summarises finished ones).

@@ -15,6 +15,7 @@ from torchrl.record.loggers import get_logger
 from torchrl_simmetric.dqn.loop import make_dqn, make_env, train_loop
 from torchrl_simmetric.dqn.model import rescale_latent
 from torchrl_simmetric.dqn.settings import DQNSettings
+from torchrl_simmetric.folders import stamp_summary
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, ENCODER_KINDS, build_encoder, data_init_, load_encoder
 from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
@@ -142,6 +143,7 @@ def run_dqn_her(settings: DQNSettings, run: DQNRun, *, open_run_dir: Callable[[]
     )
     summary["autocast"] = {"requested": settings.autocast, "used": autocast, "reason": autocast_reason}
     summary["config"] = run.config
-    atomic_write_json(run_dir / "summary.json", summary)
     atomic_write_text(run_dir / "history.json", json.dumps(out["history"], indent=2))
+    summary = stamp_summary(run_dir, summary)
+    atomic_write_json(run_dir / "summary.json", summary)  # last: the run is finished
     return summary

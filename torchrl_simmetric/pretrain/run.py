@@ -16,6 +16,7 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
+from torchrl_simmetric.folders import stamp_summary
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, build_encoder, data_init_, load_encoder, save_encoder
 from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_to_mean_distance
@@ -287,5 +288,6 @@ def run_pretraining(
     summary["wall_s"] = round(time.perf_counter() - started, 1)
     summary["config"] = settings.config
     if write_summary:
-        atomic_write_json(run_dir / "summary.json", summary)
+        summary = stamp_summary(run_dir, summary)
+        atomic_write_json(run_dir / "summary.json", summary)  # last: the run is finished
     return summary

@@ -1,0 +1,87 @@
+"""The docs: the site builds with `mkdocs build --strict` (a broken link or anchor, a missing image, a
+page left out of the nav, or an API page that cannot be collected fails it), every name in a
+documented module's `__all__` is on its API page, and the README stays short and keeps the test
+command that CI extracts."""
+
+import ast
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README_MAX_LINES = 200
+TEST_COMMAND = re.compile(r"<!-- test-command -->\n```bash\n(?P<cmd>[^\n`]+)\n```\n<!-- /test-command -->")
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    pytest.importorskip("mkdocs", reason="the docs extra is not installed (pip install -e '.[docs]')")
+    out = tmp_path_factory.mktemp("site")
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    cmd = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, "mkdocs build --strict failed:\n" + proc.stdout + proc.stderr
+    return out
+
+
+def test_mkdocs_build_strict(site):
+    assert (site / "index.html").exists()
+    assert (site / "api" / "objectives" / "index.html").exists()
+
+
+def _module_path(module: str) -> Path | None:
+    """The source file of a dotted module name in this checkout; None if it names no module."""
+    base = ROOT.joinpath(*module.split("."))
+    for path in (base / "__init__.py", base.with_suffix(".py")):
+        if path.is_file():
+            return path
+    return None
+
+
+def _module_all(module: str) -> list[str]:
+    """A module's `__all__`, read from its source without importing it."""
+    path = _module_path(module)
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "__all__" for t in node.targets):
+            return list(ast.literal_eval(node.value))
+    return []
+
+
+def test_api_pages_cover_every_public_name(site):
+    missing = []
+    for page in sorted((ROOT / "docs" / "api").glob("*.md")):
+        html = (site / "api" / (page.stem if page.stem != "index" else "") / "index.html").read_text()
+        for module in re.findall(r"^::: (\S+)$", page.read_text(), flags=re.MULTILINE):
+            if _module_path(module) is None:
+                continue  # an attribute rendered on its own (e.g. torchrl_simmetric.__version__)
+            missing += [
+                f"{module}.{name} ({page.name})" for name in _module_all(module) if f'id="{module}.{name}"' not in html
+            ]
+    assert not missing, "names in __all__ without an entry on their API page:\n" + "\n".join(missing)
+
+
+def test_every_subpackage_has_an_api_page():
+    documented = set()
+    for page in (ROOT / "docs" / "api").glob("*.md"):
+        documented |= set(re.findall(r"^::: (\S+)$", page.read_text(), flags=re.MULTILINE))
+    package = ROOT / "torchrl_simmetric"
+    wanted = {f"torchrl_simmetric.{p.parent.name}" for p in package.glob("*/__init__.py")}
+    wanted |= {
+        f"torchrl_simmetric.{p.stem}"
+        for p in package.glob("*.py")
+        if p.stem != "__init__" and _module_all(f"torchrl_simmetric.{p.stem}")
+    }
+    assert not wanted - documented, f"no docs/api page has `::: name` for {sorted(wanted - documented)}"
+
+
+def test_readme_is_short_and_keeps_the_test_command():
+    text = (ROOT / "README.md").read_text()
+    lines = text.count("\n") + (not text.endswith("\n"))
+    assert lines <= README_MAX_LINES, f"README.md has {lines} lines (at most {README_MAX_LINES}): move detail to docs/"
+    match = TEST_COMMAND.search(text)
+    assert match, "README.md lost the <!-- test-command --> block that .ci/run extracts"
+    assert "pytest" in match["cmd"]

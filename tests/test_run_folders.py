@@ -1,0 +1,152 @@
+"""A run folder knows what it is: a marker (recipe, format, settings hash), resumes that refuse
+another recipe's folder or other settings (naming each key with both values), and a summary
+that marks the run finished only when it carries the hash its marker records."""
+
+import json
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torchrl_simmetric.config import ReproduceSettings, run_dqn_her_from_config
+from torchrl_simmetric.folders import (
+    FolderError,
+    finished_summary,
+    open_run_folder,
+    read_marker,
+    run_settings,
+    settings_hash,
+    stamp_summary,
+)
+from torchrl_simmetric.reproduce import run_reproduce
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_DQN = [
+    "env.grid_size=6",
+    "env.num_obstacles=0",
+    "env.min_goal_dist=3",
+    "env.max_steps=12",
+    "encoder.latent_dim=8",
+    "encoder.hidden_channels=[4,4,4,4,4]",
+    "total_steps=40",
+    "warmup_steps=16",
+    "eval.every=40",
+    "eval.episodes=2",
+    "logger=none",
+    "progress=false",
+]
+
+
+def dqn_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("dqn_her", overrides=[*TINY_DQN, *overrides])
+
+
+def snapshot(folder: Path) -> dict:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def dqn_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "dqn"
+    summary = run_dqn_her_from_config(dqn_cfg(f"out_dir={out}"))
+    return out, summary
+
+
+def test_a_finished_run_records_its_recipe_settings_and_hash(dqn_run):
+    out, summary = dqn_run
+    marker = read_marker(out)
+    assert marker["kind"] == "dqn_her" and marker["format_version"] == 1
+    config = OmegaConf.to_container(dqn_cfg(f"out_dir={out}"), resolve=True)
+    assert marker["settings_hash"] == settings_hash(run_settings(config)) == summary["settings_hash"]
+    assert "gamma" in marker["settings"] and "total_steps" not in marker["settings"]  # steps only extend
+    assert finished_summary(out, "dqn_her", config)["env_steps"] == summary["env_steps"]
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [("gamma=0.9", "gamma"), ("lr=0.001", "lr"), ("batch_size=16", "batch_size"), ("seed=3", "seed")],
+)
+def test_resuming_with_settings_that_change_results_is_refused_naming_them(dqn_run, override, key):
+    out, _ = dqn_run
+    before = snapshot(out)
+    with pytest.raises(FolderError, match=rf"other settings that change its results:\n  {key}: .* there, .* now"):
+        run_dqn_her_from_config(dqn_cfg(f"out_dir={out}", "resume=true", override))
+    assert snapshot(out) == before  # nothing written
+
+
+def test_resuming_another_recipes_folder_is_refused_and_leaves_it_intact(dqn_run, tmp_path):
+    out, _ = dqn_run
+    pretrain = tmp_path / "pretrain_run"
+    open_run_folder(pretrain, "pretrain", {"batch_size": 128, "single_step": {"lr": 5e-4}}, resume=False)
+    (pretrain / "summary.json").write_text("{}")
+    before = snapshot(pretrain)
+    with pytest.raises(FolderError, match="holds a pretrain run, not a dqn_her run"):
+        run_dqn_her_from_config(dqn_cfg(f"out_dir={pretrain}", "resume=true"))
+    assert snapshot(pretrain) == before
+    with pytest.raises(FolderError, match="holds a dqn_her run, not a pretrain run"):
+        open_run_folder(out, "pretrain", {"batch_size": 128}, resume=True)
+
+
+def test_a_run_from_before_markers_is_judged_by_its_config_yaml(tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "config.yaml").write_text("buffer:\n  capacity: 10\ngamma: 0.99\ntotal_steps: 5\n")
+    open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10}, "gamma": 0.99, "total_steps": 9}, resume=True)
+    with pytest.raises(FolderError, match="gamma: 0.99 there, 0.5 now"):
+        open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10}, "gamma": 0.5}, resume=True)
+
+
+def test_a_resumed_run_is_unfinished_until_it_writes_its_summary(tmp_path):
+    config = {"gamma": 0.99, "total_steps": 10, "buffer": {"capacity": 4}}
+    run = open_run_folder(tmp_path / "r", "dqn_her", config, resume=False)
+    (run / "summary.json").write_text(json.dumps(stamp_summary(run, {"env_steps": 10, "config": config})))
+    assert finished_summary(run, "dqn_her", config) is not None
+    more = {**config, "total_steps": 20}  # extends the run: allowed, and not finished yet
+    assert finished_summary(run, "dqn_her", more) is None
+    open_run_folder(run, "dqn_her", more, resume=True)
+    assert not (run / "summary.json").exists() and (run / "summary.previous.json").exists()
+    assert finished_summary(run, "dqn_her", more) is None  # interrupted here: reads as unfinished
+    (run / "summary.json").write_text(json.dumps({"env_steps": 20, "config": more}))  # no hash: stale writer
+    assert finished_summary(run, "dqn_her", more) is None
+
+
+def test_a_new_run_is_refused_in_a_folder_that_holds_one(dqn_run):
+    out, _ = dqn_run
+    with pytest.raises(FolderError, match="already holds a run: pass resume=true"):
+        run_dqn_her_from_config(dqn_cfg(f"out_dir={out}"))
+
+
+def test_reproduce_rerun_with_other_pretrain_overrides_is_refused_before_any_stage(tmp_path):
+    def settings(overrides):
+        config = {"inits": ["none"], "seeds": [0], "pretrain_overrides": overrides, "seed": 0}
+        return ReproduceSettings(
+            out_dir=tmp_path / "rep",
+            preset="default",
+            env_name="nav2d",
+            common=(),
+            seed=0,
+            progress=False,
+            inits=("none",),
+            seeds=(0,),
+            launcher="joblib",
+            n_jobs=1,
+            pretrain_overrides=tuple(overrides),
+            dqn_overrides=(),
+            config_yaml=OmegaConf.to_yaml(OmegaConf.create(config)),
+        )
+
+    open_run_folder(
+        tmp_path / "rep",
+        "reproduce",
+        OmegaConf.to_container(
+            OmegaConf.create({"inits": ["none"], "seeds": [0], "pretrain_overrides": ["multi_step.steps=5"], "seed": 0})
+        ),
+        resume=False,
+    )
+    with pytest.raises(
+        FolderError, match=r"pretrain_overrides: \['multi_step.steps=5'\] there, \['multi_step.gamma=0.5'\] now"
+    ):
+        run_reproduce(settings(["multi_step.gamma=0.5"]))
+    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == [".torchrl_simmetric.json"]
