@@ -14,7 +14,7 @@ finetune: true            # whether the encoder trains with the Q head
 latent_scale: pretrained  # deviation: unit for init=single_step / multi_step, none for
                           # init=none | unit: scale the encoder's output (pretrained, or the fresh one
                           # of init=none) by one factor so its latents vary with std 1 (distances keep
-                          # their ratios) | none: the paper's. Measured in README, Fig. 2: scaling lifts
+                          # their ratios) | none: the paper's. Measured (docs/dqn_her.md): scaling lifts
                           # both pretrained encoders (phi's latents ~135x too small) and hurts a fresh one
 
 total_steps: 100_000      # env steps

@@ -33,7 +33,7 @@ single_step:                # psi + inverse model ID, eq. 5
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
   head_inputs: difference   # deviation: paper pair (the MLP reads [z, z']; preset=paper). difference: [z, z' - z],
                             # the same functions parametrised so that a move's feature is one weight block:
-                            # psi's plateau at chance shrank from ~600-1,400 steps to ~150 on 20 x 20 (README
+                            # psi's plateau at chance shrank from ~600-1,400 steps to ~150 on 20 x 20 (docs/pretraining.md,
                             # "psi's plateau")
   stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
                             # window (log_every steps) reaches this; null: all steps (the paper; preset=paper)
@@ -46,7 +46,7 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   gamma: 0.75               # paper: 0.75
   action_reduction: mean    # paper: mean; max = bisimulation-style
   pairs: all                # paper: all B x B pairs; permutation = DBC-style
-  distance_loss: mse        # paper eq. 3: mse; released code: smooth_l1; relative | log (see README)
+  distance_loss: mse        # paper eq. 3: mse; released code: smooth_l1; relative | log (docs/fidelity.md)
   transition: deterministic # or gaussian (closed-form W2; latent_model only)
   targets: latent_model     # paper: latent_model (forward model P, eq. 4) | successors (the true next
                             # observation of every action, no model) | same_action (pairs with equal
@@ -66,7 +66,7 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   relative_floor: 1e-3      # distance_loss=relative|log: floor e, in units of the mean target
   base_scale: batch_mean    # deviation: paper uses none; C / batch mean keeps the target's
                             # scale near 1, without which phi learns no picture in a CPU
-                            # budget (see README)
+                            # budget (docs/fidelity.md)
 autocast: auto              # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU
                             # with amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16
                             # is slower than fp32); bf16 | none force it

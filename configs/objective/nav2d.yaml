@@ -1,5 +1,5 @@
 # @package _global_
 # phi's objective on Nav2D when none is named (`objective: ${env}` in configs/pretrain.yaml):
-# the one chosen by the fidelity measurements (README "Fidelity"): configs/objective/fidelity.yaml.
+# the one chosen by the fidelity measurements (docs/fidelity.md): configs/objective/fidelity.yaml.
 defaults:
   - fidelity

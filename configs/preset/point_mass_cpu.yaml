@@ -3,7 +3,7 @@
 # 10 physics sub-steps per env step (the released code: 5) so that an episode is short (the
 # expert needs ~10 steps), 300,000 transitions (epsilon 0.2), the default pretraining budget
 # and 6,000 DQN steps per run. The paper needs ~200,000 DQN steps on the full task; on this
-# budget the comparison is a smoke-level look, see README.md for what it showed.
+# budget the comparison is a smoke-level look, docs/point_mass.md says what it showed.
 #   python recipes/reproduce.py preset=point_mass_cpu
 defaults:
   - override /env: point_mass

@@ -67,7 +67,7 @@ class CoordConvEncoder(nn.Module):
             is barely readable from them and the inverse model sits at chance for hundreds of
             steps; a gain of ~10 makes the agent's pixel stand out in the first layer's
             responses, and a linear readout of a fresh encoder's z' - z then tells the move
-            (Nav2D 10 x 10: ~0.7 against ~0.4; README "psi's plateau"). The architecture and the
+            (Nav2D 10 x 10: ~0.7 against ~0.4; docs/pretraining.md, "psi's plateau"). The architecture and the
             saved config are unchanged.
         init: the fresh weights. ``"kaiming"`` (default): He-normal weights for ReLU stacks
             (fan-in) and zero biases, so the activations keep their scale through the layers

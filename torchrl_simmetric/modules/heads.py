@@ -27,7 +27,7 @@ class InverseDynamicsHead(nn.Module):
     input, which the first layer absorbs), parametrised differently: with ``"pair"`` a feature
     of the move needs two weight blocks that cancel the states' common part, ``z``, whose
     differences between states are ~5x the move's change in a fresh Nav2D encoder; with
-    ``"difference"`` it is one block (README "psi's plateau").
+    ``"difference"`` it is one block (docs/pretraining.md, "psi's plateau").
 
     Examples:
         >>> head = InverseDynamicsHead(8, 4, inputs="difference")

@@ -57,11 +57,11 @@ class SingleStepSettings:
 
     steps: int = 1_800  # paper: 500_000 (preset=paper); a cap once stop_accuracy ends the stage
     # deviation: paper 2e-4 (preset=paper), whose plateau at chance accuracy lasted ~650-1,600
-    # steps on Nav2D 20 x 20 (seeds 0-2, the paper's head); at 5e-4 it lasted ~575-600 (README "Fidelity")
+    # steps on Nav2D 20 x 20 (seeds 0-2, the paper's head); at 5e-4 it lasted ~575-600 (docs/fidelity.md)
     lr: float = 5e-4
     forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
     # deviation: paper "pair" (the inverse model reads [z, z']); "difference" reads [z, z' - z], which
-    # shortened psi's plateau at chance accuracy ~4x on Nav2D (README "psi's plateau")
+    # shortened psi's plateau at chance accuracy ~4x on Nav2D (docs/pretraining.md, "psi's plateau")
     head_inputs: str = "difference"
     # deviation: end the stage early once the inverse model's accuracy over a logging window
     # reaches this (None: train all ``steps``, the paper)
@@ -102,7 +102,7 @@ class MultiStepSettings:
     gamma: float = 0.75  # paper: 0.75
     action_reduction: str = "mean"  # paper: mean; max = bisimulation-style
     pairs: str = "all"  # paper: all B x B pairs; permutation = DBC-style
-    distance_loss: str = "mse"  # paper eq. 3: mse; released code: smooth_l1; relative | log (see README)
+    distance_loss: str = "mse"  # paper eq. 3: mse; released code: smooth_l1; relative | log (docs/fidelity.md)
     transition: str = "deterministic"  # or gaussian (closed-form W2; latent_model only)
     # paper: latent_model (forward model P, eq. 4) | successors (the true next observation of
     # every action, no model) | same_action (pairs with equal stored actions) | coupled_walk
@@ -123,7 +123,7 @@ class MultiStepSettings:
     partner_loss: str | None = None  # the pair terms' error: mse | smooth_l1 | relative | log (None: distance_loss)
     relative_floor: float = 1e-3  # distance_loss=relative|log: floor e, in units of the mean target
     # deviation: paper uses none; C / batch mean keeps the target's scale near 1, without which
-    # phi learns no picture in a CPU budget (see README)
+    # phi learns no picture in a CPU budget (docs/fidelity.md)
     base_scale: str = "batch_mean"
 
     def __post_init__(self) -> None:
