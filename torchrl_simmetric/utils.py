@@ -10,7 +10,15 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["ArtifactError", "atomic_save", "atomic_write_json", "atomic_write_text", "load_checked", "save_checked"]
+__all__ = [
+    "ArtifactError",
+    "check_int",
+    "atomic_save",
+    "atomic_write_json",
+    "atomic_write_text",
+    "load_checked",
+    "save_checked",
+]
 
 
 class ArtifactError(RuntimeError):
@@ -87,3 +95,9 @@ def load_checked(path: str | os.PathLike, *, formats: tuple[str, ...], recreate:
     except Exception as err:
         raise ArtifactError(f"{path} is corrupt ({type(err).__name__}); recreate it: {recreate}") from None
     return payload, blob["format"]
+
+
+def check_int(name: str, value, *, minimum: int) -> None:
+    """Refuse a setting that is not an integer >= ``minimum``, naming it."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}.")

@@ -287,8 +287,10 @@ def train_loop(
                 progress.last_loss = update(replay.next(math.ceil(progress.updates_due)))
                 progress.updates_due -= 1
 
-        # --- evaluate: greedy episodes on the fixed evaluation worlds, every eval_every steps and at the end
-        if progress.steps - progress.last_eval >= s.eval_every or progress.steps >= s.total_steps:
+        # --- evaluate: greedy episodes on the fixed evaluation worlds, every eval_every steps (0: never
+        # before the end) and at the end
+        periodic = s.eval_every > 0 and progress.steps - progress.last_eval >= s.eval_every
+        if periodic or progress.steps >= s.total_steps:
             row = _evaluate(parts, s, progress, episodes, clock, wall_s)
             # --- checkpoint: the whole learning state, atomically, at every evaluation
             if checkpoint_path is not None:

@@ -139,6 +139,11 @@ def action_indices(
     integer = not (action.is_floating_point() or action.is_complex() or action.dtype == torch.bool)
     if encoding in (None, "categorical") and event in ((), (1,)) and integer:
         index = action if event == () else action.squeeze(-1)
+        if num_actions is not None and index.numel() and not bool(((index >= 0) & (index < num_actions)).all()):
+            raise ValueError(
+                f"{received} with values from {int(index.min())} to {int(index.max())}, but the loss has "
+                f"{num_actions} actions: indices must lie in [0, {num_actions - 1}] (check the env's action spec)."
+            )
         return index if index.dtype == torch.int64 else index.long()
     if encoding in (None, "one_hot") and len(event) == 1 and (encoding == "one_hot" or event[0] > 1):
         width = event[0]

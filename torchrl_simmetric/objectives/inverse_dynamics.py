@@ -126,6 +126,8 @@ class InverseDynamicsLoss(TransitionLoss):
         action = read(tensordict, keys.action, field="action", why="the action of each transition")
         shape = batch_shape(tensordict, obs)
         n, dims = shape.numel(), len(shape)
+        if n == 0:
+            raise ValueError("InverseDynamicsLoss got an empty batch (0 transitions): sample at least one transition.")
         # Leading batch dims flattened: one row per transition, the class dim last.
         obs, next_obs = obs.reshape(n, *obs.shape[dims:]), next_obs.reshape(n, *next_obs.shape[dims:])
         # One encoder pass over x and x' together (same weights, one batch).

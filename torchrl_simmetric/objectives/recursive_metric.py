@@ -656,6 +656,11 @@ class RecursiveMetricLoss(TransitionLoss):
         tensordict = self._flat_batch(tensordict)  # [*B] -> [N]: pairs over all samples
         obs = self._read(tensordict, "observation", "the states")
         batch = obs.shape[0]
+        if batch < 2:
+            raise ValueError(
+                f"RecursiveMetricLoss needs at least 2 states per batch to form pairs (eq. 3 is over pairs of "
+                f"states), got {batch}: sample batches of 2 or more (pretraining: batch_size >= 2)."
+            )
         perm = torch.randperm(batch, device=obs.device) if self.pairs == "permutation" else None
         sets = [(tensordict, obs, ())]
         root = keys.partners if isinstance(keys.partners, tuple) else (keys.partners,)

@@ -11,6 +11,7 @@ import torch
 
 from torchrl_simmetric.data.dataset import CollectionSettings
 from torchrl_simmetric.modules.heads import HEAD_INPUTS
+from torchrl_simmetric.utils import check_int
 
 __all__ = ["PHI_INITS", "DataSettings", "MultiStepSettings", "PretrainSettings", "SingleStepSettings"]
 
@@ -167,3 +168,9 @@ class PretrainSettings:
     resume: bool = False  # continue the run folder's stages from their checkpoints
     progress: bool = True
     config: dict | None = None  # recorded in summary.json (and a collected dataset): the recipe's resolved config
+
+    def __post_init__(self) -> None:
+        check_int("batch_size", self.batch_size, minimum=2)  # pairs of states need two
+        check_int("log_every", self.log_every, minimum=1)
+        check_int("checkpoint_every", self.checkpoint_every, minimum=1)
+        check_int("seed", self.seed, minimum=0)
