@@ -38,6 +38,21 @@ __all__ = [
 _ENV_META_KEYS = ("name", "dataset_epsilon")
 
 
+def _typed(cfg: DictConfig, key: str, kind: type, prefix: str = ""):
+    """``cfg``'s ``key`` as ``kind`` (int or float), or a ``ValueError`` that names the key (as
+    the command line spells it: ``prefix + key``) and the value given."""
+    value = OmegaConf.select(cfg, key)
+    name = prefix + key
+    if kind is int:
+        integral = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+        if isinstance(value, bool) or not integral:
+            raise ValueError(f"{name} must be an integer, got {value!r} (e.g. {name}=1000).")
+        return int(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a number, got {value!r} (e.g. {name}=0.5).")
+    return float(value)
+
+
 def env_kwargs(env_cfg: DictConfig | dict) -> dict[str, Any]:
     """The env constructor arguments of an ``env`` config group (drops ``name`` and
     ``dataset_epsilon``)."""
@@ -95,15 +110,15 @@ def collect_from_config(cfg: DictConfig, out_dir, *, overwrite: bool, device: to
     settings = CollectionSettings(
         env_name=cfg.env.name,
         env_kwargs=env_kwargs(cfg.env),
-        num_transitions=int(cfg.num_transitions),
-        epsilon=float(cfg.epsilon),
-        num_envs=int(cfg.num_envs),
-        frames_per_batch=int(cfg.frames_per_batch),
+        num_transitions=_typed(cfg, "num_transitions", int),
+        epsilon=_typed(cfg, "epsilon", float),
+        num_envs=_typed(cfg, "num_envs", int),
+        frames_per_batch=_typed(cfg, "frames_per_batch", int),
     )
     return collect_dataset(
         out_dir,
         settings,
-        seed=int(cfg.seed),
+        seed=_typed(cfg, "seed", int),
         device=device if device is not None else resolve_device(cfg.device),
         overwrite=overwrite,
         progress=bool(cfg.progress),
@@ -118,26 +133,26 @@ def dqn_settings_from_config(cfg: DictConfig) -> tuple[DQNSettings, DQNRun]:
     settings = DQNSettings(
         env_name=cfg.env.name,
         env_kwargs=env_kwargs(cfg.env),
-        total_steps=int(cfg.total_steps),
-        num_envs=int(cfg.collector.num_envs),
-        steps_per_batch=int(cfg.collector.steps_per_batch),
-        updates_per_step=float(cfg.updates_per_step),
-        batch_size=int(cfg.batch_size),
-        lr=float(cfg.lr),
-        gamma=float(cfg.gamma),
-        tau=float(cfg.tau),
-        eps_init=float(cfg.exploration.eps_init),
-        eps_end=float(cfg.exploration.eps_end),
-        eps_steps=int(cfg.exploration.eps_steps),
+        total_steps=_typed(cfg, "total_steps", int),
+        num_envs=_typed(cfg, "collector.num_envs", int),
+        steps_per_batch=_typed(cfg, "collector.steps_per_batch", int),
+        updates_per_step=_typed(cfg, "updates_per_step", float),
+        batch_size=_typed(cfg, "batch_size", int),
+        lr=_typed(cfg, "lr", float),
+        gamma=_typed(cfg, "gamma", float),
+        tau=_typed(cfg, "tau", float),
+        eps_init=_typed(cfg, "exploration.eps_init", float),
+        eps_end=_typed(cfg, "exploration.eps_end", float),
+        eps_steps=_typed(cfg, "exploration.eps_steps", int),
         eps_schedule=str(cfg.exploration.get("schedule", "linear")),
-        capacity=int(cfg.buffer.capacity),
+        capacity=_typed(cfg, "buffer.capacity", int),
         strategy=cfg.buffer.strategy,
-        her_ratio=float(cfg.buffer.her_ratio),
+        her_ratio=_typed(cfg, "buffer.her_ratio", float),
         her_mode=str(cfg.buffer.get("her_mode", "sample")),
-        warmup_steps=int(cfg.warmup_steps),
-        eval_every=int(cfg.eval.every),
-        eval_episodes=int(cfg.eval.episodes),
-        seed=int(cfg.seed),
+        warmup_steps=_typed(cfg, "warmup_steps", int),
+        eval_every=_typed(cfg, "eval.every", int),
+        eval_episodes=_typed(cfg, "eval.episodes", int),
+        seed=_typed(cfg, "seed", int),
         device=resolve_device(cfg.device),
         autocast=cfg.autocast,
     )
@@ -179,37 +194,37 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         env_name=cfg.env.name,
         env_kwargs=env_kwargs(cfg.env),
         dataset=cfg.dataset,
-        num_transitions=int(cfg.num_transitions),
-        epsilon=float(cfg.epsilon),
-        num_envs=int(cfg.num_envs),
-        frames_per_batch=int(cfg.frames_per_batch),
+        num_transitions=_typed(cfg, "num_transitions", int),
+        epsilon=_typed(cfg, "epsilon", float),
+        num_envs=_typed(cfg, "num_envs", int),
+        frames_per_batch=_typed(cfg, "frames_per_batch", int),
     )
     single_step = SingleStepSettings(
-        steps=int(ss.steps),
-        lr=float(ss.lr),
-        forward_coef=float(ss.forward_coef),
+        steps=_typed(ss, "steps", int, "single_step."),
+        lr=_typed(ss, "lr", float, "single_step."),
+        forward_coef=_typed(ss, "forward_coef", float, "single_step."),
         head_inputs=str(ss.get("head_inputs", SingleStepSettings.head_inputs)),  # a config without the key: the default
         stop_accuracy=ss.get("stop_accuracy"),
         from_run=ss.from_run,
     )
     multi_step = MultiStepSettings(
-        steps=int(ms.steps),
-        lr=float(ms.lr),
-        tau=float(ms.tau),
-        gamma=float(ms.gamma),
+        steps=_typed(ms, "steps", int, "multi_step."),
+        lr=_typed(ms, "lr", float, "multi_step."),
+        tau=_typed(ms, "tau", float, "multi_step."),
+        gamma=_typed(ms, "gamma", float, "multi_step."),
         action_reduction=ms.action_reduction,
         pairs=ms.pairs,
         distance_loss=ms.distance_loss,
         transition=ms.transition,
         targets=ms.targets,
-        walk_steps=int(ms.walk_steps),
-        walk_groups=int(ms.walk_groups),
-        init=ms.get("init", "fresh"),
+        walk_steps=_typed(ms, "walk_steps", int, "multi_step."),
+        walk_groups=_typed(ms, "walk_groups", int, "multi_step."),
+        init=ms.get("init", MultiStepSettings.init),
         reset_model_every=ms.reset_model_every,
         partners=dict(ms.partners or {}),
         partner_rows=ms.get("partner_rows"),
         partner_loss=ms.get("partner_loss"),
-        relative_floor=float(ms.relative_floor),
+        relative_floor=_typed(ms, "relative_floor", float, "multi_step."),
         base_scale=ms.base_scale,
     )
     return PretrainSettings(
@@ -217,13 +232,13 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         encoder=OmegaConf.to_container(cfg.encoder, resolve=True),
         single_step=single_step,
         multi_step=multi_step,
-        batch_size=int(cfg.batch_size),
+        batch_size=_typed(cfg, "batch_size", int),
         side_by_side=bool(cfg.get("side_by_side", False)),
         autocast=cfg.autocast,
-        log_every=int(cfg.log_every),
-        checkpoint_every=int(cfg.checkpoint_every),
+        log_every=_typed(cfg, "log_every", int),
+        checkpoint_every=_typed(cfg, "checkpoint_every", int),
         logger=cfg.logger,
-        seed=int(cfg.seed),
+        seed=_typed(cfg, "seed", int),
         device=resolve_device(cfg.device),
         resume=bool(cfg.resume),
         progress=bool(cfg.progress),
@@ -273,12 +288,12 @@ def reproduce_settings_from_config(cfg: DictConfig, preset: str) -> ReproduceSet
         preset=preset,
         env_name=str(cfg.env.name),
         common=(f"preset={preset}", f"device={cfg.device}", *env_overrides),
-        seed=int(cfg.seed),
+        seed=_typed(cfg, "seed", int),
         progress=bool(cfg.progress),
         inits=tuple(str(i) for i in cfg.inits),
         seeds=tuple(int(s) for s in cfg.seeds),
         launcher=str(cfg.launcher),
-        n_jobs=int(cfg.n_jobs),
+        n_jobs=_typed(cfg, "n_jobs", int),
         pretrain_overrides=tuple(str(o) for o in cfg.pretrain_overrides),
         dqn_overrides=tuple(str(o) for o in cfg.dqn_overrides),
         config_yaml=OmegaConf.to_yaml(cfg, resolve=True),

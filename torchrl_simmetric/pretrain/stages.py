@@ -135,7 +135,7 @@ def _model_reset(model: nn.Module, optimizer: torch.optim.Optimizer, every: int)
     """A stage hook that re-initialises the forward model P (and forgets its Adam moments)
     every ``every`` steps (``multi_step.reset_model_every``)."""
     if every < 1:
-        raise ValueError(f"reset_model_every must be >= 1 or null, got {every}.")
+        raise ValueError(f"reset_model_every must be >= 1, or 0 / null (never), got {every}.")
 
     def hook(step: int) -> None:
         if step % every == 0:
