@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import shutil
 
 import pytest
@@ -274,3 +275,26 @@ def test_a_dataset_without_a_marker_from_an_older_version_may_still_be_replaced(
     (out / ".torchrl_simmetric.json").unlink()  # as written before folder markers
     collect_dataset(out, TINY, seed=2, overwrite=True, progress=False)
     assert (out / ".torchrl_simmetric.json").exists()
+
+
+@pytest.mark.parametrize(
+    "key, value, phrase",
+    [
+        ("action", 9, "actions outside [0, 4)"),
+        ("achieved_goal", 40, "achieved_goal cells off the 10x10 grid"),
+        ("episode", 10**6, "outside the episode table"),
+    ],
+)
+@pytest.mark.parametrize("where", ["start", "end", "middle"])
+def test_load_dataset_checks_the_records(tmp_path, small_dataset, key, value, phrase, where):
+    broken = tmp_path / "broken"
+    shutil.copytree(small_dataset, broken)
+    td = load_dataset(broken, check="none").storage._storage  # the memory-mapped records, writable
+    n = td.batch_size[0]
+    index = {"start": 3, "end": n - 2, "middle": n // 2}[where]
+    td[key][index] = value  # written through to the file
+    check = "full" if where == "middle" else "sample"
+    with pytest.raises(DatasetError, match=re.escape(phrase)):
+        load_dataset(broken, check=check)
+    load_dataset(broken, check="none")  # unchecked: opens
+    load_dataset(small_dataset, check="full")  # the intact dataset passes

@@ -42,6 +42,7 @@ from torchrl_simmetric.folders import check_replaceable, replace_folder, write_m
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
+    "RECORD_CHECKS",
     "CollectionSettings",
     "DatasetError",
     "ExpertPolicy",
@@ -387,6 +388,7 @@ def load_dataset(
     walk_steps: int = 0,
     walk_groups: int = 1,
     partners=(),
+    check: str = "sample",
 ) -> TensorDictReplayBuffer:
     """Open a dataset folder as a TorchRL replay buffer, without reading it into RAM.
 
@@ -412,6 +414,10 @@ def load_dataset(
         partners: kinds of partner states to draw per sample (Nav2D: ``"obstacle"``,
             ``"obstacle_near"``, ``"move"``: :data:`~torchrl_simmetric.data.nav2d_codec.PARTNER_KINDS`),
             under ``("partners", kind)`` (``RecursiveMetricLoss(partners=...)``).
+        check: how much of the records is checked before use (actions in range, Nav2D cells on
+            the grid, episode ids inside the episode table): ``"sample"``
+            (default: the first, a middle and the last 65,536 records, a few ms), ``"full"``
+            (every record, in chunks), ``"none"``. A bad record raises :class:`DatasetError`.
 
     Examples:
         >>> rb = load_dataset("outputs/datasets/nav2d", batch_size=128)  # doctest: +SKIP
@@ -423,9 +429,10 @@ def load_dataset(
     codec = _codec(meta["env"]["name"], meta["env"]["kwargs"])
     transitions = _load_memmap(path / "transitions", meta["num_transitions"], "transitions")
     episodes = _load_memmap(path / "episodes", meta["num_episodes"], "episode records")
-    episode = transitions.get("episode")
-    if len(episode) and int(episode[-1]) >= meta["num_episodes"]:
-        raise DatasetError(f"{path}: transitions point past the episode table; collect the dataset again.")
+    if check not in RECORD_CHECKS:
+        raise ValueError(f"check must be one of {', '.join(RECORD_CHECKS)}, got {check!r}.")
+    if check != "none":
+        _check_records(path, transitions, meta["num_episodes"], codec, full=check == "full")
     rb = TensorDictReplayBuffer(
         storage=TensorStorage(transitions),
         sampler=sampler if sampler is not None else RandomSampler(),
@@ -441,6 +448,40 @@ def load_dataset(
     )
     rb.meta = meta
     return rb
+
+
+#: ``load_dataset(check=...)`` values.
+RECORD_CHECKS = ("sample", "full", "none")
+_CHECK_CHUNK = 65_536
+
+
+def _check_records(path: Path, transitions: TensorDict, num_episodes: int, codec, *, full: bool) -> None:
+    """Refuse records a collection cannot have written (see ``load_dataset(check=...)``)."""
+    n = transitions.batch_size[0]
+    starts = (
+        range(0, n, _CHECK_CHUNK) if full else sorted({0, max(0, n // 2 - _CHECK_CHUNK // 2), max(0, n - _CHECK_CHUNK)})
+    )
+    num_actions = int(codec.env_class.NUM_ACTIONS)
+    grid = getattr(codec, "grid_size", None)
+    for start in starts:
+        td = transitions[start : start + _CHECK_CHUNK]
+        where = f"{path}: records {start}-{start + td.batch_size[0] - 1}"
+        action = td.get("action").long()
+        if bool(((action < 0) | (action >= num_actions)).any()):
+            raise DatasetError(
+                f"{where} hold actions outside [0, {num_actions}): the dataset is corrupt; collect it again."
+            )
+        if grid is not None:
+            for key in ("achieved_goal", "desired_goal", ("next", "achieved_goal")):
+                cells = td.get(key, None)
+                if cells is not None and bool(((cells < 0) | (cells >= grid)).any()):
+                    raise DatasetError(
+                        f"{where} hold {key} cells off the {grid}x{grid} grid: the dataset is corrupt; "
+                        "collect it again."
+                    )
+        episode = td.get("episode").long()
+        if bool(((episode < 0) | (episode >= num_episodes)).any()):
+            raise DatasetError(f"{where} point outside the episode table (0-{num_episodes - 1}); collect it again.")
 
 
 def make_dataset_env(path_or_meta: str | os.PathLike | dict, **kwargs):
