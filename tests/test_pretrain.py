@@ -426,3 +426,11 @@ def test_side_by_side_terms_reach_only_their_own_networks(dataset):
     phi.zero_grad(set_to_none=True)
     (out["loss_inverse"] + out["loss_psi_forward"]).backward()
     assert all(p.grad is None for p in phi.parameters()) and any(p.grad is not None for p in psi.parameters())
+
+
+def test_env_settings_that_disagree_with_the_dataset_are_refused_before_any_work(tmp_path, dataset):
+    with pytest.raises(ValueError, match="collected with env.grid_size=8, but this run says env.grid_size=10"):
+        run_pretraining_from_config(
+            config(f"dataset={dataset}", "env.grid_size=10", "analysis.enabled=false", f"out_dir={tmp_path / 'r'}")
+        )
+    assert not (tmp_path / "r").exists()

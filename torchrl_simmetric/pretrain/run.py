@@ -69,19 +69,35 @@ def _make_logger(name: str | None, run_dir: Path):
     return get_logger(name, logger_name=str(run_dir / "logs"), experiment_name="pretrain")
 
 
+def _named_dataset(settings: PretrainSettings) -> Path:
+    """``settings.data.dataset``, checked: a dataset folder of this run's env, collected with the
+    env settings this run gives (the data decides the env)."""
+    data = settings.data
+    path = Path(data.dataset)
+    meta = load_dataset_meta(path)  # fails early, with the fix, on a bad folder
+    if meta["env"]["name"] != data.env_name:
+        raise ValueError(
+            f"the dataset at {path} holds {meta['env']['name']} transitions but env={data.env_name}: pass "
+            f"env={meta['env']['name']} (the encoder config follows the env), or a {data.env_name} dataset."
+        )
+    recorded = meta["env"]["kwargs"]
+    differ = {k: v for k, v in data.env_kwargs.items() if k in recorded and recorded[k] != v}
+    if differ:
+        now = " ".join(f"env.{k}={v}" for k, v in differ.items())
+        there = " ".join(f"env.{k}={recorded[k]}" for k in differ)
+        raise ValueError(
+            f"the dataset at {path} was collected with {there}, but this run says {now}: the data decides the "
+            f"env, so pass {there} (or the preset it was collected with), or collect a dataset with {now}."
+        )
+    return path
+
+
 def _dataset(settings: PretrainSettings, run_dir: Path, device: torch.device, psi_data: Path | None) -> Path:
     """The dataset folder: ``settings.data.dataset``, else ``psi_data`` (that of a
     ``single_step.from_run``, :func:`_dataset_of_run`), else one collected into the run folder."""
     data = settings.data
     if data.dataset:
-        path = Path(data.dataset)
-        meta = load_dataset_meta(path)  # fails early, with the fix, on a bad folder
-        if meta["env"]["name"] != data.env_name:
-            raise ValueError(
-                f"the dataset at {path} holds {meta['env']['name']} transitions but env={data.env_name}: pass "
-                f"env={meta['env']['name']} (the encoder config follows the env), or a {data.env_name} dataset."
-            )
-        return path
+        return _named_dataset(settings)
     if psi_data is not None:  # the data a from_run psi was trained on
         return psi_data
     path = run_dir / "dataset"
@@ -260,6 +276,8 @@ def run_pretraining(
         )
     # a from_run psi's data must be found (or named by dataset=) before the run folder is made
     psi_data = _dataset_of_run(Path(from_run)) if from_run and not settings.data.dataset else None
+    if settings.data.dataset:
+        _named_dataset(settings)  # a named dataset is checked (its env included) before the folder is made
     run_dir = open_run_dir()
     torch.manual_seed(int(settings.seed))
 
