@@ -149,3 +149,15 @@ def test_dqn_her_with_stored_hindsight_copies_solves_an_empty_6x6_grid():
     # from the first transition, on the same budget as the sampled-relabelling run above.
     out = _train_on_empty_6x6(her_mode="stored", eps_schedule="exponential", warmup_steps=0)
     assert out["best_eval_success_rate"] >= 0.9, out["history"]
+
+
+def test_a_non_finite_loss_stops_the_run_naming_the_step():
+    torch.manual_seed(0)
+    encoder = CoordConvEncoder(
+        (3, 8, 8), latent_dim=16, hidden_channels=(8, 8), kernel_sizes=(3, 3, 3), pool_after=(2, 1, 1)
+    )
+    with torch.no_grad():
+        next(encoder.parameters()).fill_(float("nan"))  # every latent NaN: the TD loss is NaN
+    settings = DQNSettings(env_kwargs=EMPTY_8x8, total_steps=60, warmup_steps=16, eval_every=30, eval_episodes=2)
+    with pytest.raises(FloatingPointError, match=r"the TD loss \(DQNLoss\) became NaN or inf by env step 30"):
+        train_dqn_her(encoder, settings)

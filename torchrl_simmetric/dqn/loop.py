@@ -214,6 +214,15 @@ def _resume(parts: DQNParts, episodes: TrainingEpisodes, settings: DQNSettings, 
     return Progress(**{name: state[name] for name in names}, history=list(state["history"]))
 
 
+def _check_finite(what: str, tensor: torch.Tensor, step: int) -> None:
+    """Stop the run, naming ``what`` and the env step, when a float ``tensor`` holds NaN or inf."""
+    if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+        raise FloatingPointError(
+            f"{what} became NaN or inf by env step {step}: the run stopped there (the last checkpoint is the last "
+            "good state). Lower lr, or check the env's observations."
+        )
+
+
 def _evaluate(
     parts: DQNParts,
     settings: DQNSettings,
@@ -224,7 +233,10 @@ def _evaluate(
 ) -> dict:
     """A greedy evaluation on the fixed worlds; the history row it adds."""
     progress.last_eval = progress.steps
+    updated = isinstance(progress.last_loss, torch.Tensor)  # an update ran since the last evaluation
     progress.last_loss = float(progress.last_loss)  # the loss's only read-back from the device
+    if updated:
+        _check_finite("the TD loss (DQNLoss)", torch.tensor(progress.last_loss), progress.steps)
     with clock("evaluation"):
         eval_success = greedy_success_rate(parts.actor, parts.eval_env, settings.seed + EVAL_SEED_OFFSET)
     row = {
@@ -269,6 +281,7 @@ def train_loop(
     for batch in clock.timed("collect", collector if progress.steps < s.total_steps else ()):
         # --- collect: count the frames, anneal epsilon, store the episodes that ended
         frames = batch.numel()
+        _check_finite("the observations", batch.get("observation"), progress.steps + frames)
         progress.steps += frames
         parts.exploration.step(frames)
         with clock("buffer_write"):
