@@ -70,8 +70,8 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
 autocast: auto              # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU
                             # with amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16
                             # is slower than fp32); bf16 | none force it
-log_every: 50
-checkpoint_every: 250
+log_every: 50               # steps between log lines (0: at the end of a stage only)
+checkpoint_every: 250       # steps between checkpoints (0: at the end of a stage only)
 logger: csv                 # csv | tensorboard | none
 analysis:
   enabled: true

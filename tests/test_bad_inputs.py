@@ -106,8 +106,8 @@ def _pretrain(**kwargs):
 PRETRAIN_CASES = [
     (lambda: _pretrain(batch_size=1), "batch_size must be an integer >= 2"),
     (lambda: _pretrain(batch_size=0), "batch_size must be an integer >= 2"),
-    (lambda: _pretrain(log_every=0), "log_every must be an integer >= 1"),
-    (lambda: _pretrain(checkpoint_every=0), "checkpoint_every must be an integer >= 1"),
+    (lambda: _pretrain(log_every=-1), "log_every must be an integer >= 0"),
+    (lambda: _pretrain(checkpoint_every=-2), "checkpoint_every must be an integer >= 0"),
     (lambda: _pretrain(seed=-3), "seed must be an integer >= 0"),
     (lambda: SingleStepSettings(steps=0), "single_step.steps must be >= 1"),
     (lambda: SingleStepSettings(lr=0.0), "single_step.steps must be >= 1 and single_step.lr > 0"),
@@ -315,7 +315,7 @@ CONFIG_CASES = [
     ("pretrain", "batch_size=1", "batch_size must be an integer >= 2"),
     ("pretrain", "multi_step.lr=fast", "multi_step.lr must be a number, got 'fast'"),
     ("pretrain", "single_step.steps=many", "single_step.steps must be an integer, got 'many'"),
-    ("pretrain", "log_every=0", "log_every must be an integer >= 1"),
+    ("pretrain", "log_every=-1", "log_every must be an integer >= 0"),
     ("pretrain", "seed=-1", "seed must be an integer >= 0"),
 ]
 

@@ -434,3 +434,25 @@ def test_env_settings_that_disagree_with_the_dataset_are_refused_before_any_work
             config(f"dataset={dataset}", "env.grid_size=10", "analysis.enabled=false", f"out_dir={tmp_path / 'r'}")
         )
     assert not (tmp_path / "r").exists()
+
+
+def test_zero_intervals_log_and_checkpoint_at_the_end_only(tmp_path, monkeypatch):
+    from tensordict import TensorDict
+
+    from torchrl_simmetric.pretrain import loop
+    from torchrl_simmetric.pretrain.loop import Stage, train_stage
+
+    saved = []
+    monkeypatch.setattr(loop, "save_checkpoint", lambda path, state: saved.append(state["step"]))
+    module = _Quadratic()
+    sample = lambda: TensorDict(x=torch.ones(3))  # noqa: E731
+    stage = Stage("toy", module, {"sgd": torch.optim.SGD(module.parameters(), lr=0.01)}, sample, 12)
+    record = train_stage(
+        stage,
+        device=torch.device("cpu"),
+        checkpoint_path=tmp_path / "t.pt",
+        log_every=0,
+        checkpoint_every=0,
+        progress=False,
+    )
+    assert saved == [12] and record["steps"] == 12 and "loss_a" in record

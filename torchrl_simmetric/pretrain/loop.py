@@ -227,12 +227,12 @@ def train_stage(
             for hook in stage.hooks:  # 6.
                 hook(step)
             record.add(step, out)
-            if step % log_every == 0 or step == stage.total_steps:
+            if (log_every > 0 and step % log_every == 0) or step == stage.total_steps:
                 record.check_finite(stage.name, checkpoint_path, last_saved)
                 metrics = record.metrics()
                 _log(logger, stage, metrics, step, bar)
                 stopped = stage.stop_when is not None and bool(stage.stop_when(metrics))
-            if stopped or step % checkpoint_every == 0 or step == stage.total_steps:
+            if stopped or (checkpoint_every > 0 and step % checkpoint_every == 0) or step == stage.total_steps:
                 record.check_finite(stage.name, checkpoint_path, last_saved)  # only finite losses are saved
                 save_checkpoint(checkpoint_path, _checkpoint(stage, step, metrics, stopped))
                 last_saved = step

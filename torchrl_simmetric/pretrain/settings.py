@@ -171,6 +171,7 @@ class PretrainSettings:
 
     def __post_init__(self) -> None:
         check_int("batch_size", self.batch_size, minimum=2)  # pairs of states need two
-        check_int("log_every", self.log_every, minimum=1)
-        check_int("checkpoint_every", self.checkpoint_every, minimum=1)
+        # 0 switches an interval off: logged / checkpointed at the end of a stage only
+        check_int("log_every", self.log_every, minimum=0)
+        check_int("checkpoint_every", self.checkpoint_every, minimum=0)
         check_int("seed", self.seed, minimum=0)
