@@ -239,7 +239,7 @@ def test_overwrite_refusals(tmp_path, monkeypatch):
 RESUME_CASES = [
     (("dqn_her", {"batch_size": 4}, True), "holds a pretrain run, not a dqn_her run"),
     (("pretrain", {"batch_size": 8}, True), "batch_size: 4 there, 8 now"),
-    (("pretrain", {"batch_size": 4, "gamma": 0.5}, True), "gamma: (unset) there, 0.5 now"),
+    (("pretrain", {"batch_size": 2, "gamma": 0.5}, True), "batch_size: 4 there, 2 now"),
     (("pretrain", {"batch_size": 4}, False), "already holds a run: pass resume=true"),
 ]
 

@@ -96,6 +96,8 @@ def test_a_run_from_before_markers_is_judged_by_its_config_yaml(tmp_path):
     open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10}, "gamma": 0.99, "total_steps": 9}, resume=True)
     with pytest.raises(FolderError, match="gamma: 0.99 there, 0.5 now"):
         open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10}, "gamma": 0.5}, resume=True)
+    # a setting added since (absent from the record) is not compared: its default keeps the old behaviour
+    open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10, "her_mode": "sample"}, "gamma": 0.99}, resume=True)
 
 
 def test_a_resumed_run_is_unfinished_until_it_writes_its_summary(tmp_path):

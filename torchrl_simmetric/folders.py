@@ -227,7 +227,8 @@ _KIND_KEYS = (("pretrain_overrides", "reproduce"), ("single_step", "pretrain"), 
 def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> None:
     """Refuse to resume ``run_dir`` as a ``kind`` run with ``settings`` unless it holds a run of
     that kind whose recorded settings are the same (:data:`EXTENDING` ones aside), naming each
-    key that differs with both values."""
+    key that differs with both values. Keys that only one side records (settings added in a
+    later version, whose defaults keep the earlier behaviour) are not compared."""
     run_dir = Path(run_dir)
     recorded_kind, recorded = _recorded_settings(run_dir)
     if recorded_kind is not None and recorded_kind != kind:
@@ -237,7 +238,9 @@ def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> No
         )
     if recorded is None:
         return
-    keys = sorted(set(recorded) | set(settings))
+    # A key only one side has is a setting added (or dropped) since the run was made: its default
+    # keeps the old behaviour, so only the keys both record are compared.
+    keys = sorted(set(recorded) & set(settings))
     missing = object()
     differ = [k for k in keys if recorded.get(k, missing) != settings.get(k, missing)]
     if differ:
