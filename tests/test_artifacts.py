@@ -90,5 +90,5 @@ def test_a_corrupted_checkpoint_is_refused_and_an_intact_one_resumes(tmp_path):
     data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0xFF
     path.write_bytes(bytes(data))
-    with pytest.raises(ArtifactError, match=r"checkpoint.pt.*resume=false"):
+    with pytest.raises(ArtifactError, match=r"delete .*checkpoint.pt and rerun with resume=true"):
         load_checkpoint(path)

@@ -92,7 +92,7 @@ def test_resuming_another_recipes_folder_is_refused_and_leaves_it_intact(dqn_run
 def test_a_run_from_before_markers_is_judged_by_its_config_yaml(tmp_path):
     old = tmp_path / "old"
     old.mkdir()
-    (old / "config.yaml").write_text("buffer:\n  capacity: 10\ngamma: 0.99\ntotal_steps: 5\n")
+    (old / "config.yaml").write_text("encoder_path: null\nbuffer:\n  capacity: 10\ngamma: 0.99\ntotal_steps: 5\n")
     open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10}, "gamma": 0.99, "total_steps": 9}, resume=True)
     with pytest.raises(FolderError, match="gamma: 0.99 there, 0.5 now"):
         open_run_folder(old, "dqn_her", {"buffer": {"capacity": 10}, "gamma": 0.5}, resume=True)
@@ -152,3 +152,52 @@ def test_reproduce_rerun_with_other_pretrain_overrides_is_refused_before_any_sta
     ):
         run_reproduce(settings(["multi_step.gamma=0.5"]))
     assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == [".torchrl_simmetric.json"]
+
+
+def test_a_dataset_folder_or_a_stranger_folder_is_never_claimed_as_a_run(tmp_path, monkeypatch):
+    from torchrl_simmetric.data import CollectionSettings, collect_dataset
+
+    data = collect_dataset(
+        tmp_path / "data",
+        CollectionSettings(
+            env_kwargs={"grid_size": 6, "num_obstacles": 0, "min_goal_dist": 3}, num_transitions=64, num_envs=8
+        ),
+        progress=False,
+        config={"note": "a recipe's config"},
+    )
+    before = snapshot(data)
+    with pytest.raises(FolderError, match="holds a dataset run, not a pretrain run"):
+        open_run_folder(data, "pretrain", {"batch_size": 4}, resume=True)
+    stranger = tmp_path / "stranger"
+    stranger.mkdir()
+    (stranger / "notes.md").write_text("mine")
+    with pytest.raises(FolderError, match=r"not a torchrl-simmetric run \(notes.md\)"):
+        open_run_folder(stranger, "dqn_her", {"gamma": 0.99}, resume=True)
+    assert snapshot(data) == before and snapshot(stranger) == {"notes.md": b"mine"}
+    # files a user added to a dataset folder are not deleted by overwrite
+    (data / "analysis.ipynb").write_text("{}")
+    with pytest.raises(FileExistsError, match="files it did not write .analysis.ipynb"):
+        collect_dataset(
+            data,
+            CollectionSettings(
+                env_kwargs={"grid_size": 6, "num_obstacles": 0, "min_goal_dist": 3}, num_transitions=64, num_envs=8
+            ),
+            overwrite=True,
+            progress=False,
+        )
+    assert (data / "analysis.ipynb").exists()
+
+
+def test_a_dqn_run_from_before_markers_is_told_from_a_pretraining_by_its_own_keys(tmp_path):
+    old = tmp_path / "old_dqn"
+    old.mkdir()
+    # preset=paper puts single_step into every recipe's config: the DQN's own encoder_path tells it apart
+    (old / "config.yaml").write_text("encoder_path: null\nsingle_step:\n  lr: 0.0002\ngamma: 0.99\n")
+    config = {"encoder_path": None, "single_step": {"lr": 0.0002}, "gamma": 0.99}
+    open_run_folder(old, "dqn_her", config, resume=True)
+
+
+def test_folder_settings_are_compared_as_absolute_paths(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    run = open_run_folder(tmp_path / "r", "dqn_her", {"encoder_path": "outputs/pre", "gamma": 0.9}, resume=False)
+    open_run_folder(run, "dqn_her", {"encoder_path": "./outputs/pre", "gamma": 0.9}, resume=True)

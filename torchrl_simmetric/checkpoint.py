@@ -61,9 +61,7 @@ def save_checkpoint(path: str | os.PathLike, state: Mapping) -> None:
     save_checked({**state, **rng_state()}, path, format=CHECKPOINT_FORMAT)
 
 
-def load_checkpoint(
-    path: str | os.PathLike, *, restore_rng: bool = True, recreate: str = "start the run again with resume=false"
-) -> dict:
+def load_checkpoint(path: str | os.PathLike, *, restore_rng: bool = True, recreate: str | None = None) -> dict:
     """The state saved by :func:`save_checkpoint` at ``path``, its RNG states restored (unless
     ``restore_rng=False``: to read a checkpoint without resuming from it).
 
@@ -71,6 +69,7 @@ def load_checkpoint(
     rest to where the modules are. A corrupt or changed file raises
     :class:`~torchrl_simmetric.utils.ArtifactError` naming it and ``recreate``.
     """
+    recreate = recreate or f"delete {path} and rerun with resume=true (the stage starts again from its beginning)"
     state, _ = load_checked(path, formats=(CHECKPOINT_FORMAT,), recreate=recreate)
     if not isinstance(state, dict) or "torch_rng" not in state:
         raise ArtifactError(f"{path} is not a torchrl-simmetric checkpoint; {recreate}.")

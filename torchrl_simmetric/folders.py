@@ -95,10 +95,13 @@ def _is_cwd_or_ancestor(path: Path) -> bool:
     return cwd == path or path in cwd.parents
 
 
-def check_replaceable(path: str | os.PathLike, kind: str) -> Path:
+def check_replaceable(path: str | os.PathLike, kind: str, expected: set[str] | None = None) -> Path:
     """Refuse, with the reason and the fix, to replace ``path`` by a new folder of ``kind``
     unless it does not exist, is empty, or holds this library's own ``kind`` output. Returns
     the resolved path (the one to write to).
+
+    ``expected``: the names a folder of ``kind`` holds; any other entry (a user's notes added
+    to a dataset folder) is refused too.
 
     Raises:
         FolderError: ``path`` is the working directory or one of its ancestors, a file, another
@@ -129,6 +132,12 @@ def check_replaceable(path: str | os.PathLike, kind: str) -> Path:
         raise FolderError(
             f"out_dir={given} holds a torchrl-simmetric {marker['kind']}, not a {kind}: overwrite=true replaces "
             f"only a {kind}. Choose another out_dir."
+        )
+    extra = sorted(set(entries) - ({MARKER_FILE} | set(expected))) if expected is not None else []
+    if extra:
+        raise FolderError(
+            f"out_dir={given} holds a {kind} of this library and files it did not write ({', '.join(extra[:3])}): "
+            "overwrite=true would delete them. Move them out, or choose another out_dir."
         )
     return resolved
 
@@ -178,6 +187,10 @@ EXTENDING = (
 )
 
 
+#: Settings that name a folder: compared as absolute paths (``outputs/r`` and ``./outputs/r`` agree).
+PATH_SETTINGS = ("dataset", "encoder_path", "single_step.from_run")
+
+
 def _flatten(config: Mapping, prefix: str = "") -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in config.items():
@@ -193,7 +206,7 @@ def run_settings(config: Mapping, extending: tuple[str, ...] = EXTENDING) -> dic
     """The settings of a recipe's resolved ``config`` that decide its results: every key,
     flattened (``"multi_step.gamma"``), but those in ``extending`` (or under one of them)."""
     return {
-        key: value
+        key: os.path.abspath(value) if key in PATH_SETTINGS and isinstance(value, str) else value
         for key, value in sorted(_flatten(config).items())
         if not any(key == e or key.startswith(e + ".") for e in extending)
     }
@@ -208,11 +221,11 @@ def _recorded_settings(run_dir: Path) -> tuple[str | None, dict | None]:
     """The kind and settings a run folder records: its marker's, or (a run written before
     markers) those of its ``config.yaml``, its kind told by the keys only one recipe has."""
     marker = read_marker(run_dir)
-    if marker is not None and "settings" in marker:
-        return marker["kind"], marker["settings"]
+    if marker is not None:  # a dataset's marker records no settings: its kind alone refuses a resume
+        return marker["kind"], marker.get("settings")
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
-        return (marker or {}).get("kind"), None
+        return None, None
     import yaml  # a dependency of hydra-core; only needed for runs written before markers
 
     config = yaml.safe_load(config_path.read_text()) or {}
@@ -220,8 +233,8 @@ def _recorded_settings(run_dir: Path) -> tuple[str | None, dict | None]:
     return kind, run_settings(config)
 
 
-#: A key only one recipe's config has, and that recipe's kind.
-_KIND_KEYS = (("pretrain_overrides", "reproduce"), ("single_step", "pretrain"), ("buffer", "dqn_her"))
+#: A key only one recipe's own config file has (no preset sets it), and that recipe's kind.
+_KIND_KEYS = (("pretrain_overrides", "reproduce"), ("encoder_path", "dqn_her"), ("analysis", "pretrain"))
 
 
 def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> None:
@@ -231,6 +244,12 @@ def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> No
     later version, whose defaults keep the earlier behaviour) are not compared."""
     run_dir = Path(run_dir)
     recorded_kind, recorded = _recorded_settings(run_dir)
+    if recorded_kind is None and run_dir.is_dir() and any(run_dir.iterdir()):
+        shown = ", ".join(sorted(p.name for p in run_dir.iterdir())[:3])
+        raise FolderError(
+            f"resume=true, but {run_dir} holds files that are not a torchrl-simmetric run ({shown}): check out_dir "
+            "(nothing was changed there)."
+        )
     if recorded_kind is not None and recorded_kind != kind:
         raise FolderError(
             f"resume=true, but {run_dir} holds a {recorded_kind} run, not a {kind} run: check out_dir "

@@ -58,6 +58,8 @@ FORMAT = "torchrl_simmetric.dataset"
 VERSION = 1
 META_FILE = "meta.json"
 MARKER_KIND = "dataset"  # the folder marker's kind (torchrl_simmetric.folders)
+#: What a dataset folder holds (besides its marker): overwrite=true refuses a folder with more.
+DATASET_ENTRIES = {META_FILE, "config.yaml", "transitions", "episodes"}
 
 #: Env name -> codec class; an env with a codec can be collected and loaded.
 CODECS = {"nav2d": Nav2DCodec, "point_mass": PointMassCodec}
@@ -225,7 +227,7 @@ def _check_target(out_dir: Path, overwrite: bool) -> Path:
             f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) to replace the dataset "
             "there, or choose another out_dir."
         )
-    return check_replaceable(out_dir, MARKER_KIND)
+    return check_replaceable(out_dir, MARKER_KIND, DATASET_ENTRIES)
 
 
 def _collect_into(tmp_dir: Path, env, policy, codec, num_transitions: int, frames_per_batch: int, device, progress):

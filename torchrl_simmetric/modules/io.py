@@ -32,7 +32,10 @@ ENCODER_KINDS = ("single_step", "multi_step")
 ENCODER_FORMAT = "torchrl_simmetric.encoder/2"
 _ENCODER_FORMAT_V1 = "torchrl_simmetric.encoder/1"
 #: How to make an encoder file again.
-_RECREATE = "run `python recipes/pretrain.py out_dir=<run> resume=true` after deleting the file, or a new run"
+_RECREATE = (
+    "delete the file and the run's summary.json, then rerun `python recipes/pretrain.py out_dir=<run> resume=true` "
+    "with the run's settings (or train a new run)"
+)
 # Saved encoders name their class; files written before the name was saved are CoordConv ones.
 _CLASSES = {"CoordConvEncoder": CoordConvEncoder, "MLPEncoder": MLPEncoder}
 
