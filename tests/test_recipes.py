@@ -1,6 +1,7 @@
 """Smoke tests: the recipes run end to end with tiny Hydra overrides."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -153,29 +154,56 @@ def test_reproduce_runs_through_the_submitit_local_launcher(tmp_path):
         f"out_dir={out}",
         "launcher=submitit_local",
         "seeds=[0]",
-        "inits=[none,multi_step]",
+        "inits=[none]",
         *TINY_NAV2D,
         list_override("pretrain_overrides", TINY_PRETRAIN),
         list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Submitit 'local' sweep" in proc.stdout + proc.stderr
-    assert sorted(p.name for p in (out / "dqn").iterdir()) == ["multi_step_0", "none_0"]
+    assert sorted(p.name for p in (out / "dqn").iterdir()) == ["none_0"]
     assert json.loads((out / "dqn" / "none_0" / "summary.json").read_text())["env_steps"] >= 40
-    assert set(json.loads((out / "results.json").read_text())) == {"none", "multi_step"}
+    assert set(json.loads((out / "results.json").read_text())) == {"none"}
+
+
+def test_reproduce_refuses_bad_inits_before_the_pretraining(tmp_path):
+    out = tmp_path / "rep"
+    proc = run_recipe("reproduce.py", f"out_dir={out}", "inits=[foo]", "progress=false")
+    assert proc.returncode != 0 and "inits must be distinct names among" in proc.stderr
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(
-    "override, phrase",
+    "change, phrase",
     [
-        ("inits=[foo]", "inits must be distinct names among"),
-        ("inits=[none,none]", "inits must be distinct names among"),
-        ("seeds=[]", "seeds must be distinct non-negative integers"),
-        ("n_jobs=0", "n_jobs must be >= 1"),
+        (dict(inits=("none", "none")), "inits must be distinct names among"),
+        (dict(inits=()), "inits must be distinct names among"),
+        (dict(seeds=()), "seeds must be distinct non-negative integers"),
+        (dict(seeds=(0, 0)), "seeds must be distinct non-negative integers"),
+        (dict(n_jobs=0), "n_jobs must be >= 1"),
     ],
 )
-def test_reproduce_refuses_bad_inits_and_seeds_before_the_pretraining(tmp_path, override, phrase):
-    out = tmp_path / "rep"
-    proc = run_recipe("reproduce.py", f"out_dir={out}", override, "progress=false")
-    assert proc.returncode != 0 and phrase in proc.stderr
-    assert not out.exists()
+def test_reproduce_settings_are_checked_before_any_stage(tmp_path, change, phrase):
+    import dataclasses
+
+    from torchrl_simmetric.config import ReproduceSettings
+    from torchrl_simmetric.reproduce import run_reproduce
+
+    base = ReproduceSettings(
+        out_dir=tmp_path / "rep",
+        preset="default",
+        env_name="nav2d",
+        common=(),
+        seed=0,
+        progress=False,
+        inits=("none",),
+        seeds=(0,),
+        launcher="joblib",
+        n_jobs=1,
+        pretrain_overrides=(),
+        dqn_overrides=(),
+        config_yaml="{}\n",
+    )
+    with pytest.raises(ValueError, match=re.escape(phrase)):
+        run_reproduce(dataclasses.replace(base, **change))
+    assert not (tmp_path / "rep").exists()

@@ -43,6 +43,11 @@ def _typed(cfg: DictConfig, key: str, kind: type, prefix: str = ""):
     the command line spells it: ``prefix + key``) and the value given."""
     value = OmegaConf.select(cfg, key)
     name = prefix + key
+    if isinstance(value, str):  # e.g. an ${oc.env:...} interpolation: a number written as text
+        try:
+            value = int(value) if kind is int else float(value)
+        except ValueError:
+            pass
     if kind is int:
         integral = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
         if isinstance(value, bool) or not integral:
