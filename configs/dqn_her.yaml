@@ -11,11 +11,7 @@ defaults:
 init: none                # none | single_step (psi) | multi_step (phi): the Q-network's encoder
 encoder_path: null        # out_dir of recipes/pretrain.py (needed unless init=none)
 finetune: true            # whether the encoder trains with the Q head
-latent_scale: pretrained  # deviation: unit for init=single_step / multi_step, none for
-                          # init=none | unit: scale the encoder's output (pretrained, or the fresh one
-                          # of init=none) by one factor so its latents vary with std 1 (distances keep
-                          # their ratios) | none: the paper's. Measured (docs/dqn_her.md): scaling lifts
-                          # both pretrained encoders (phi's latents ~135x too small) and hurts a fresh one
+latent_scale: pretrained  # pretrained encoders' latents scaled to std 1 | unit: every encoder's | none; deviation: paper none (preset=paper); docs/dqn_her.md
 
 total_steps: 100_000      # env steps
 collector:

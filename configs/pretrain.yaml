@@ -25,22 +25,15 @@ batch_size: 128             # paper: 128
 side_by_side: false         # paper: psi first, then phi on the frozen psi | true: both trained together for
                             # multi_step.steps, C from the psi being trained (the released code)
 single_step:                # psi + inverse model ID, eq. 5
-  steps: 1_800              # paper: 500_000 (preset=paper); a cap: accuracy jumps from 0.25 to ~0.98
-                            # after a plateau at chance, and stop_accuracy ends the stage there
-  lr: 5e-4                  # deviation: paper 2e-4 (preset=paper). Nav2D 20 x 20, seeds 0-2, the paper's [z, z']
-                            # head: the plateau lasted ~575-600 steps at 5e-4 (psi stopped at 850-900) against
-                            # ~650-1,600 at 2e-4; with head_inputs=difference, 10 x 10: stops at 150 (5e-4), 250 (2e-4)
+  steps: 1_800              # a cap (stop_accuracy ends the stage); paper: 500_000 (preset=paper)
+  lr: 5e-4                  # deviation: paper 2e-4 (preset=paper); docs/pretraining.md
   forward_coef: 0.0         # released code: 0.8 (adds a latent forward MSE); paper: none
-  head_inputs: difference   # deviation: paper pair (the MLP reads [z, z']; preset=paper). difference: [z, z' - z],
-                            # the same functions parametrised so that a move's feature is one weight block:
-                            # psi's plateau at chance shrank from ~600-1,400 steps to ~150 on 20 x 20 (docs/pretraining.md,
-                            # "psi's plateau")
-  stop_accuracy: 0.97       # deviation: end the stage once the inverse model's accuracy over a logging
-                            # window (log_every steps) reaches this; null: all steps (the paper; preset=paper)
+  head_inputs: difference   # the inverse model reads [z, z' - z]; deviation: paper pair, [z, z'] (preset=paper); docs/pretraining.md
+  stop_accuracy: 0.97       # end psi's stage at this accuracy; deviation: paper null, all steps (preset=paper)
   from_run: null            # a finished run folder: reuse its psi (and its dataset when dataset=null)
                             # and train only phi, e.g. to compare multi-step variants on one psi
 multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
-  steps: 2_300              # paper: 500_000 (preset=paper); objective=fidelity (the Nav2D default) sets 300
+  steps: 2_300              # paper: 500_000 (preset=paper); objective=fidelity (the Nav2D default) sets 500
   lr: 1e-4                  # paper: 1e-4
   tau: 0.005                # paper: 0.005 (SoftUpdate)
   gamma: 0.75               # paper: 0.75
@@ -64,12 +57,8 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   partner_rows: null        # train the pair terms on the first N samples' partners only (null: all; cheaper steps)
   partner_loss: null        # the pair terms' error (null: distance_loss): mse | smooth_l1 | relative | log
   relative_floor: 1e-3      # distance_loss=relative|log: floor e, in units of the mean target
-  base_scale: batch_mean    # deviation: paper uses none; C / batch mean keeps the target's
-                            # scale near 1, without which phi learns no picture in a CPU
-                            # budget (docs/fidelity.md)
-autocast: auto              # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU
-                            # with amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16
-                            # is slower than fp32); bf16 | none force it
+  base_scale: batch_mean    # C divided by its batch mean; deviation: paper none (preset=paper); docs/fidelity.md
+autocast: auto              # auto: bf16 where the device runs it natively, else fp32 | bf16 | none; docs/benchmarks.md
 log_every: 50               # steps between log lines (0: at the end of a stage only)
 checkpoint_every: 250       # steps between checkpoints (0: at the end of a stage only)
 logger: csv                 # csv | tensorboard | none
