@@ -85,3 +85,10 @@ def test_readme_is_short_and_keeps_the_test_command():
     match = TEST_COMMAND.search(text)
     assert match, "README.md lost the <!-- test-command --> block that .ci/run extracts"
     assert "pytest" in match["cmd"]
+
+
+def test_the_generated_results_tables_are_up_to_date():
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "docs" / "make_tables.py"), "--check"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
