@@ -47,3 +47,26 @@ def python_move(obstacles: np.ndarray, cell, action: int) -> tuple[int, int]:
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+def tiny_reproduce_settings(out_dir, **changes):
+    """A ``ReproduceSettings`` of one init and one seed in ``out_dir`` (the fields a test does
+    not change at their plain values)."""
+    from torchrl_simmetric.config import ReproduceSettings
+
+    fields = dict(
+        out_dir=out_dir,
+        preset="default",
+        env_name="nav2d",
+        common=(),
+        seed=0,
+        progress=False,
+        inits=("none",),
+        seeds=(0,),
+        launcher="joblib",
+        n_jobs=1,
+        pretrain_overrides=(),
+        dqn_overrides=(),
+        config_yaml="{}\n",
+    )
+    return ReproduceSettings(**{**fields, **changes})

@@ -184,26 +184,10 @@ def test_reproduce_refuses_bad_inits_before_the_pretraining(tmp_path):
     ],
 )
 def test_reproduce_settings_are_checked_before_any_stage(tmp_path, change, phrase):
-    import dataclasses
+    from conftest import tiny_reproduce_settings
 
-    from torchrl_simmetric.config import ReproduceSettings
     from torchrl_simmetric.reproduce import run_reproduce
 
-    base = ReproduceSettings(
-        out_dir=tmp_path / "rep",
-        preset="default",
-        env_name="nav2d",
-        common=(),
-        seed=0,
-        progress=False,
-        inits=("none",),
-        seeds=(0,),
-        launcher="joblib",
-        n_jobs=1,
-        pretrain_overrides=(),
-        dqn_overrides=(),
-        config_yaml="{}\n",
-    )
     with pytest.raises(ValueError, match=re.escape(phrase)):
-        run_reproduce(dataclasses.replace(base, **change))
+        run_reproduce(tiny_reproduce_settings(tmp_path / "rep", **change))
     assert not (tmp_path / "rep").exists()

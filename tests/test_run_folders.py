@@ -6,10 +6,11 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import tiny_reproduce_settings
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from torchrl_simmetric.config import ReproduceSettings, run_dqn_her_from_config
+from torchrl_simmetric.config import run_dqn_her_from_config
 from torchrl_simmetric.folders import (
     FolderError,
     finished_summary,
@@ -123,19 +124,9 @@ def test_a_new_run_is_refused_in_a_folder_that_holds_one(dqn_run):
 def test_reproduce_rerun_with_other_pretrain_overrides_is_refused_before_any_stage(tmp_path):
     def settings(overrides):
         config = {"inits": ["none"], "seeds": [0], "pretrain_overrides": overrides, "seed": 0}
-        return ReproduceSettings(
-            out_dir=tmp_path / "rep",
-            preset="default",
-            env_name="nav2d",
-            common=(),
-            seed=0,
-            progress=False,
-            inits=("none",),
-            seeds=(0,),
-            launcher="joblib",
-            n_jobs=1,
+        return tiny_reproduce_settings(
+            tmp_path / "rep",
             pretrain_overrides=tuple(overrides),
-            dqn_overrides=(),
             config_yaml=OmegaConf.to_yaml(OmegaConf.create(config)),
         )
 
