@@ -481,3 +481,122 @@ def test_nav2d_walk_groups():
     assert torch.equal(batch["partners", "move", "walk", "action"], acts)
     with pytest.raises(ValueError, match="walk_groups must be >= 1"):
         Nav2DDecoder(None, walk_steps=2, walk_groups=0)
+
+
+# ---------------------------------------------------------------- estimator objects
+
+
+def _estimator_cases():
+    from torchrl_simmetric.modules import ForwardModel, GaussianForwardModel
+    from torchrl_simmetric.objectives import (
+        CoupledWalkTargets,
+        LatentModelTargets,
+        SameActionTargets,
+        SuccessorTargets,
+    )
+
+    return [
+        ("latent_model", {"forward_model": ForwardModel(4, A)}, lambda m: LatentModelTargets(m)),
+        (
+            "latent_model",
+            {"forward_model": GaussianForwardModel(4, A), "transition": "gaussian"},
+            lambda m: LatentModelTargets(m, transition="gaussian"),
+        ),
+        ("successors", {}, lambda m: SuccessorTargets()),
+        ("same_action", {}, lambda m: SameActionTargets()),
+        ("coupled_walk", {}, lambda m: CoupledWalkTargets(steps=3)),
+    ]
+
+
+@pytest.mark.parametrize("case", range(5))
+def test_an_estimator_object_gives_the_same_loss_as_its_shorthand(case):
+    shorthand, kwargs, build = _estimator_cases()[case]
+    T, psi = tabular()
+    td = tabular_batch(T, walk_actions=torch.tensor([0, 2, 1]))
+    results = []
+    for use_object in (False, True):
+        torch.manual_seed(3)
+        phi = nn.Linear(S, 4)
+        model = kwargs.get("forward_model")
+        model = None if model is None else type(model)(4, A)
+        if use_object:
+            loss = RecursiveMetricLoss(phi, targets=build(model), base_encoder=psi, num_actions=A)
+        else:
+            loss = RecursiveMetricLoss(
+                phi, model, targets=shorthand, transition=kwargs.get("transition", "deterministic"),
+                base_encoder=psi, num_actions=A,
+            )  # fmt: skip
+        assert loss.targets == shorthand and (loss.forward_model is model)
+        results.append((loss(td), loss.in_keys, loss.out_keys))
+    (a, keys_a, out_a), (b, keys_b, out_b) = results
+    assert keys_a == keys_b and out_a == out_b and sorted(a.keys()) == sorted(b.keys())
+    for key in a.keys():
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_a_user_estimator_needs_no_edit_of_the_loss():
+    """An estimator written here, outside the library, that switches the future term off:
+    d_hat = (1 - gamma) C, checked against C computed by hand."""
+    from torchrl_simmetric.objectives import TargetEstimator
+    from torchrl_simmetric.objectives.estimators import Future
+
+    class NoFuture(TargetEstimator):
+        name = "no_future"
+
+        def inputs(self, loss, tensordict, obs, first, root):
+            return [], []
+
+        def future(self, loss, tensordict, obs, zbar, psi, first):
+            return Future(base=psi[0]), None
+
+        def target(self, loss, base, x, y, perm, scale):
+            return (1.0 - loss.gamma) * base
+
+    T, psi = tabular()
+    td = tabular_batch(T)
+    loss = RecursiveMetricLoss(nn.Linear(S, 4), targets=NoFuture(), base_encoder=psi, num_actions=A, gamma=0.6)
+    z = psi(td["observation"])
+    expected = 0.4 * (z.unsqueeze(1) - z.unsqueeze(0)).abs().sum(-1)
+    assert torch.allclose(loss.target_distance(td), expected, atol=1e-6)
+    out = loss(td)
+    assert loss.targets == "no_future" and "loss_forward" not in out.keys()
+    assert loss.in_keys == ["observation", "action", ("next", "observation")]
+
+
+def test_estimator_combinations_that_make_no_sense_are_refused():
+    from torchrl_simmetric.modules import ForwardModel
+    from torchrl_simmetric.objectives import CoupledWalkTargets, LatentModelTargets, SuccessorTargets
+
+    T, psi = tabular()
+    phi = nn.Linear(S, 4)
+    with pytest.raises(ValueError, match="needs a forward_model"):
+        LatentModelTargets(None)
+    with pytest.raises(ValueError, match="transition must be one of"):
+        LatentModelTargets(ForwardModel(4, A), transition="poisson")
+    with pytest.raises(ValueError, match="steps must be a positive int"):
+        CoupledWalkTargets(steps=0)
+    with pytest.raises(ValueError, match=r"pass the forward model and transition to\s+LatentModelTargets"):
+        RecursiveMetricLoss(phi, ForwardModel(4, A), targets=SuccessorTargets(), base_encoder=psi, num_actions=A)
+    with pytest.raises(ValueError, match="action_reduction='mean' only"):
+        RecursiveMetricLoss(phi, targets=CoupledWalkTargets(), base_encoder=psi, num_actions=A, action_reduction="max")
+    with pytest.raises(ValueError, match="pass base_encoder instead"):
+        RecursiveMetricLoss(
+            phi, targets=CoupledWalkTargets(), base_distance=lambda td: torch.zeros(2, 2), num_actions=A
+        )
+    with pytest.raises(ValueError, match="or a TargetEstimator"):
+        RecursiveMetricLoss(phi, targets=object(), base_encoder=psi, num_actions=A)
+    loss = RecursiveMetricLoss(phi, targets=CoupledWalkTargets(steps=4), base_encoder=psi, num_actions=A)
+    with pytest.raises(ValueError, match=r"walks of 3 steps.*CoupledWalkTargets\(steps=4\)"):
+        loss(tabular_batch(T, walk_actions=torch.tensor([0, 1, 2])))
+
+
+def test_the_old_soft_update_module_name_warns_and_still_works():
+    import importlib
+    import sys
+
+    sys.modules.pop("torchrl_simmetric.objectives.target", None)
+    with pytest.warns(DeprecationWarning, match="objectives.soft_update"):
+        old = importlib.import_module("torchrl_simmetric.objectives.target")
+    from torchrl_simmetric.objectives import FusedSoftUpdate
+
+    assert old.FusedSoftUpdate is FusedSoftUpdate

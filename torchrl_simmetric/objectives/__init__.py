@@ -14,7 +14,8 @@ W_1(P(.|x,a), P(.|y,a))       ``RecursiveMetricLoss._transition_distance`` (l1 f
                               closed-form W2 for ``transition="gaussian"``)
 Phi (reduction over a)        ``reduce_actions`` (``action_reduction``: mean, the paper; max; a callable)
 eq. 3 (L_theta)               ``RecursiveMetricLoss.forward``: ``loss_metric`` (``distance_loss="mse"``)
-eq. 4 (d_hat)                 ``RecursiveMetricLoss._target`` / ``target_distance`` (``targets=`` picks W)
+eq. 4 (d_hat)                 ``RecursiveMetricLoss._target`` / ``target_distance``; W from ``targets=``,
+                              an estimator of ``objectives.estimators`` (``LatentModelTargets``: eq. 4)
 P_hat, its MSE loss           ``modules.ForwardModel``; ``loss_forward`` (on target latents only)
 eq. 5 (L_mu, inverse dyn.)    ``InverseDynamicsLoss`` with ``modules.InverseDynamicsHead`` (ID)
 Algorithm 1                   ``pretrain.loop.train_stage`` running ``pretrain.multi_step_stage``
@@ -25,8 +26,26 @@ app. A.2 settings             ``configs/pretrain.yaml`` (``# paper:`` comments):
 ============================  ==========================================================================
 """
 
+from torchrl_simmetric.objectives.estimators import (
+    CoupledWalkTargets,
+    LatentModelTargets,
+    SameActionTargets,
+    SuccessorTargets,
+    TargetEstimator,
+)
 from torchrl_simmetric.objectives.inverse_dynamics import InverseDynamicsLoss
 from torchrl_simmetric.objectives.recursive_metric import TARGETS, RecursiveMetricLoss, reduce_actions
-from torchrl_simmetric.objectives.target import FusedSoftUpdate
+from torchrl_simmetric.objectives.soft_update import FusedSoftUpdate
 
-__all__ = ["TARGETS", "FusedSoftUpdate", "InverseDynamicsLoss", "RecursiveMetricLoss", "reduce_actions"]
+__all__ = [
+    "TARGETS",
+    "CoupledWalkTargets",
+    "FusedSoftUpdate",
+    "InverseDynamicsLoss",
+    "LatentModelTargets",
+    "RecursiveMetricLoss",
+    "SameActionTargets",
+    "SuccessorTargets",
+    "TargetEstimator",
+    "reduce_actions",
+]

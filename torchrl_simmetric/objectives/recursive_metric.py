@@ -20,27 +20,18 @@ from torchrl_simmetric.objectives._inputs import (
     spec_encoding,
 )
 from torchrl_simmetric.objectives.common import TransitionLoss
+from torchrl_simmetric.objectives.estimators import ESTIMATORS, Future, TargetEstimator, make_estimator, reduce_actions
 
 __all__ = ["FrozenModule", "RecursiveMetricLoss", "reduce_actions", "TARGETS"]
 
 ActionReduction = Callable[[torch.Tensor], torch.Tensor]
 
-#: How the future term W of eq. 2 is estimated (``targets=``).
-TARGETS = ("latent_model", "successors", "same_action", "coupled_walk")
+#: The shorthand strings of ``targets=`` (each names an estimator of :mod:`.estimators`).
+TARGETS = tuple(ESTIMATORS)
 _REDUCTIONS = ("mean", "max")
 _PAIRS = ("all", "permutation")
 _DISTANCE_LOSSES = ("mse", "smooth_l1", "relative", "log")
-_TRANSITIONS = ("deterministic", "gaussian")
 _BASE_SCALES = ("none", "batch_mean")
-
-
-def reduce_actions(per_action: torch.Tensor, reduction: str | ActionReduction) -> torch.Tensor:
-    """The action reduction Phi of eq. 2 over the last dimension (one entry per action)."""
-    if reduction == "mean":  # the paper's choice: the uniform policy's expectation
-        return per_action.mean(-1)
-    if reduction == "max":  # bisimulation's worst case
-        return per_action.amax(-1)
-    return reduction(per_action)
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -92,29 +83,6 @@ def _check_numbers(gamma: float, relative_floor: float, partners: Mapping | None
         raise ValueError(f"partner_rows must be a positive int or None (all samples), got {partner_rows!r}.")
 
 
-def _check_combinations(targets: str, forward_model, transition: str, action_reduction, base_distance, partners: bool):
-    """The options that only go together (each alone is checked by ``_check_choice``)."""
-    if targets == "latent_model" and forward_model is None:
-        raise ValueError("targets='latent_model' needs a forward_model (the latent P of eq. 4).")
-    if targets != "latent_model" and forward_model is not None:
-        raise ValueError(
-            f"targets={targets!r} uses no forward model: pass forward_model=None (only "
-            "targets='latent_model' learns one)."
-        )
-    if transition == "gaussian" and targets != "latent_model":
-        raise ValueError("transition='gaussian' is a property of the latent model: use targets='latent_model'.")
-    if targets == "coupled_walk" and action_reduction != "mean":
-        raise ValueError(
-            "targets='coupled_walk' samples the uniform policy's walks, which is eq. 2 with "
-            "action_reduction='mean' only; use targets='successors' for other reductions."
-        )
-    if base_distance is not None and (targets == "coupled_walk" or partners):
-        raise ValueError(
-            "a base_distance callable gives C for the batch's own pairs only; coupled_walk "
-            "targets and partners need C of other states: pass base_encoder instead."
-        )
-
-
 class FrozenModule(nn.Module):
     """A module called without gradient, whose wrapped module is never trained or saved
     through it: the base encoder psi of :class:`RecursiveMetricLoss`.
@@ -159,34 +127,6 @@ class FrozenModule(nn.Module):
         return f"module={type(self.module).__name__}, save={self.save}"
 
 
-@dataclass
-class _Future:
-    """What the target needs of one set of states (no gradient): the base latents psi(x) at
-    the start (and along a coupled walk), and the next latents per action."""
-
-    base: torch.Tensor | None  # [N, Dpsi]
-    next: torch.Tensor | None = None  # [A', N, D]: per action (A' = 1 for same_action)
-    next_std: torch.Tensor | None = None  # [A, N, D]: gaussian transition
-    walk_base: torch.Tensor | None = None  # [n - 1, N, Dpsi]: psi at walk steps 1 .. n-1
-    walk_end: torch.Tensor | None = None  # [N, D]: phi_bar at walk step n
-    action: torch.Tensor | None = None  # [N]: same_action
-
-    def head(self, rows: int) -> _Future:
-        """The same for the first ``rows`` states only."""
-
-        def cut(t, dim):
-            return None if t is None else t.narrow(dim, 0, rows)
-
-        return _Future(
-            base=cut(self.base, 0),
-            next=cut(self.next, 1),
-            next_std=cut(self.next_std, 1),
-            walk_base=cut(self.walk_base, 1),
-            walk_end=cut(self.walk_end, 0),
-            action=cut(self.action, 0),
-        )
-
-
 class RecursiveMetricLoss(TransitionLoss):
     """Learn an encoder phi whose latent l1 distances follow a recursive state similarity
     metric (paper Sec. 4.1-4.2, Algorithm 1).
@@ -196,31 +136,12 @@ class RecursiveMetricLoss(TransitionLoss):
         d_hat(x, y) = Phi_a [ (1 - gamma) C(x, y, a) + gamma W_a(x, y) ]
 
     computed without gradient, ``C`` the base distance (by default the l1 distance of a frozen
-    base encoder psi, eq. 5) and ``Phi`` the action reduction. ``targets`` chooses how the
-    future term ``W_a`` is estimated, phi_bar being the target encoder:
-
-    * ``"latent_model"`` (the paper, eq. 4): ``W_a = ||P(phi_bar(x), a) - P(phi_bar(y), a)||_1``
-      with a latent forward model ``P`` trained beside phi (``loss_forward``); or the
-      closed-form W2 between diagonal Gaussians for ``transition="gaussian"``.
-    * ``"successors"``: the batch carries the true next observation of every action,
-      ``("successors", "observation")`` ``[B, A, ...]``, and ``W_a = ||phi_bar(x'_a) -
-      phi_bar(y'_a)||_1``: eq. 2 for deterministic dynamics, with no model to learn.
-    * ``"same_action"``: only pairs whose stored actions are equal are trained, with ``W =
-      ||phi_bar(x') - phi_bar(y')||_1`` from the data's own next observations. No reduction
-      is applied: the pair's action is the data's, so the fixed point is the metric whose Phi
-      weighs action ``a`` by ``pi(a|x) pi(a|y)``, the behaviour policy's chance that both
-      states took it. Under epsilon-greedy expert data this is not the paper's uniform mean:
-      it over-weighs the actions experts agree on (unbiased only for uniform data, epsilon 1).
-    * ``"coupled_walk"``: the batch carries ``("walk", "observation")`` ``[B, n, ...]``, each
-      state moved for ``n`` steps by one random action sequence shared by the whole batch, and
-      ``d_hat = (1 - gamma) sum_{t<n} gamma^t C(x_t, y_t) + gamma^n ||phi_bar(x_n) -
-      phi_bar(y_n)||_1``. Unrolling eq. 2 (mean reduction, deterministic dynamics) gives
-      ``d(x, y) = (1 - gamma) sum_t gamma^t E[C(x_t, y_t)]`` over coupled uniformly random
-      action sequences, so this is an unbiased sample of the fixed point's target whose
-      bootstrapped share is only ``gamma^n``; the squared error's minimiser is its mean.
-      Only for ``action_reduction="mean"`` and an encoder ``C``. When the batch also holds
-      the walks' actions, ``("walk", "action")`` ``[B, n]``, several sequences may share a
-      batch (less noise per step): only pairs walked by the same sequence are trained.
+    base encoder psi, eq. 5) and ``Phi`` the action reduction. ``targets`` is the estimator of
+    the future term ``W_a`` (:mod:`~torchrl_simmetric.objectives.estimators`, phi_bar being the
+    target encoder): :class:`~.estimators.LatentModelTargets` (the paper, eq. 4; shorthand
+    ``"latent_model"`` with ``forward_model`` and ``transition``), :class:`~.estimators.SuccessorTargets`
+    (``"successors"``), :class:`~.estimators.SameActionTargets` (``"same_action"``) or
+    :class:`~.estimators.CoupledWalkTargets` (``"coupled_walk"``), or one of your own.
 
     Extra pairs (``partners``): for each name, the batch carries one partner state per sample
     under ``("partners", name)`` (a sub-tensordict laid out like the batch: ``"observation"``
@@ -268,9 +189,8 @@ class RecursiveMetricLoss(TransitionLoss):
 
     Args:
         encoder: ``observation [B, ...] -> z [B, D]`` (phi).
-        forward_model: ``(z [B, D], action int64 [B]) -> z' [B, D]``, or ``(mean, std)`` for
-            ``transition="gaussian"``; needed by ``targets="latent_model"`` only (pass
-            ``None`` otherwise).
+        forward_model: the latent model of the ``"latent_model"`` shorthand (``None`` with any
+            other target); ``LatentModelTargets(forward_model)`` is the same.
 
     Keyword Args:
         base_encoder: frozen encoder psi; ``C(x, y) = ||psi(x) - psi(y)||_1`` (the paper).
@@ -280,7 +200,8 @@ class RecursiveMetricLoss(TransitionLoss):
         num_actions: size of the discrete action space; may be left out when
             ``action_spec`` gives it.
         gamma: discount of eq. 2 (paper: 0.75).
-        targets: one of :data:`TARGETS` (above; the paper: ``"latent_model"``).
+        targets: a :class:`~.estimators.TargetEstimator`, or one of :data:`TARGETS` (above;
+            the paper: ``"latent_model"``).
         action_reduction: ``"mean"`` (paper), ``"max"`` (bisimulation-style), or a callable
             mapping per-action distances ``[..., num_actions]`` to ``[...]``, e.g. a
             policy-weighted mean ``lambda d: (d * weights).sum(-1)``.
@@ -288,7 +209,8 @@ class RecursiveMetricLoss(TransitionLoss):
             ``"permutation"`` (DBC-style: B pairs ``(i, perm(i))``).
         distance_loss: ``"mse"``, ``"smooth_l1"``, ``"relative"`` or ``"log"`` (above).
         relative_floor: ``e`` of the relative and log errors, in units of the mean target.
-        transition: ``"deterministic"`` (paper) or ``"gaussian"`` (``latent_model`` only).
+        transition: the ``"latent_model"`` shorthand's ``transition`` (``"deterministic"``,
+            the paper, or ``"gaussian"``).
         base_scale: ``"none"`` (paper) or ``"batch_mean"``: divide ``C`` by its mean over the
             batch's pairs, a scale-free target that keeps the metric's magnitude near 1
             whatever psi's scale (partner pairs use the same divisor).
@@ -355,7 +277,7 @@ class RecursiveMetricLoss(TransitionLoss):
         base_distance: Callable[[TensorDictBase], torch.Tensor] | None = None,
         num_actions: int | None = None,
         gamma: float = 0.75,
-        targets: str = "latent_model",
+        targets: str | TargetEstimator = "latent_model",
         action_reduction: str | ActionReduction = "mean",
         pairs: str = "all",
         distance_loss: str = "mse",
@@ -372,19 +294,23 @@ class RecursiveMetricLoss(TransitionLoss):
         num_actions, action_encoding = _resolve_actions(num_actions, action_spec)
         _check_sources(encoder, base_encoder, base_distance)
         _check_numbers(gamma, relative_floor, partners, partner_rows)
-        _check_choice("targets", targets, TARGETS)
         if not callable(action_reduction):
             _check_choice("action_reduction", action_reduction, _REDUCTIONS + ("a callable",))
         _check_choice("pairs", pairs, _PAIRS)
         _check_choice("distance_loss", distance_loss, _DISTANCE_LOSSES)
         if partner_loss is not None:
             _check_choice("partner_loss", partner_loss, _DISTANCE_LOSSES)
-        _check_choice("transition", transition, _TRANSITIONS)
         _check_choice("base_scale", base_scale, _BASE_SCALES)
-        _check_combinations(targets, forward_model, transition, action_reduction, base_distance, bool(partners))
+        estimator = make_estimator(targets, forward_model, transition)
+        if base_distance is not None and partners:
+            raise ValueError(
+                "a base_distance callable gives C for the batch's own pairs only; coupled_walk "
+                "targets and partners need C of other states: pass base_encoder instead."
+            )
         partners = dict(partners or {})
         self.convert_to_functional(encoder, "encoder_network", create_target_params=True)
-        self.forward_model = forward_model
+        self.estimator = estimator
+        self.forward_model = estimator.forward_model  # registered here: trained, saved and moved with the loss
         # psi is used, never changed: no requires_grad_ / eval on the caller's module, and
         # out of parameters() (see FrozenModule).
         self.base_encoder = FrozenModule(base_encoder, save=save_base_encoder) if base_encoder is not None else None
@@ -392,32 +318,37 @@ class RecursiveMetricLoss(TransitionLoss):
         self.num_actions = num_actions
         self.action_encoding = action_encoding
         self.gamma = float(gamma)
-        self.targets = targets
         self.action_reduction = action_reduction
         self.pairs = pairs
         self.distance_loss = distance_loss
         self.relative_floor = float(relative_floor)
-        self.transition = transition
         self.base_scale = base_scale
         self.partners = {name: float(weight) for name, weight in partners.items()}
         self.partner_rows = None if partner_rows is None else int(partner_rows)
         self.partner_loss = partner_loss  # None: distance_loss
+        estimator.check(self)
+
+    @property
+    def targets(self) -> str:
+        """The estimator's name (``"latent_model"``, ..., or ``"custom"``)."""
+        return self.estimator.name
+
+    @property
+    def transition(self) -> str:
+        """The latent model's transition (``"deterministic"`` for model-free targets)."""
+        return getattr(self.estimator, "transition", "deterministic")
 
     @property
     def in_keys(self) -> list[NestedKey]:
         keys = self.tensor_keys
-        out = [keys.observation, keys.action, keys.next_observation]
-        if self.targets == "successors":
-            out.append(keys.successors)
-        elif self.targets == "coupled_walk":
-            out.append(keys.walk)
+        out = [keys.observation, keys.action, keys.next_observation, *self.estimator.in_keys(keys)]
         for name in self.partners:
             root = keys.partners if isinstance(keys.partners, tuple) else (keys.partners,)
             out.append((*root, name))
         return out
 
     def _default_out_keys(self) -> list[NestedKey]:
-        out = ["loss_metric"] + (["loss_forward"] if self.targets == "latent_model" else [])
+        out = ["loss_metric", *self.estimator.out_keys()]
         out += [f"loss_{name}_pairs" for name in self.partners]
         out += ["target_distance", "latent_distance"]
         for name in self.partners:
@@ -433,7 +364,7 @@ class RecursiveMetricLoss(TransitionLoss):
         """The batch with one flat batch dim (row-major, sub-tensordicts too) and, where the
         targets read actions, int64 indices in place of the actions. A shallow copy when
         anything changes: the caller's tensordict is never written."""
-        if self.targets in ("latent_model", "same_action"):
+        if self.estimator.reads_actions:
             obs = self._read(tensordict, "observation", "the states")
             raw = self._read(tensordict, "action", "the action of each transition")
             action = action_indices(
@@ -468,7 +399,7 @@ class RecursiveMetricLoss(TransitionLoss):
         diff = (a.float() - b[..., perm, :].float()).abs()
         return diff.sum(-1) if p == 1.0 else diff.pow(p).sum(-1).pow(1.0 / p)
 
-    def _cost(self, tensordict: TensorDictBase, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
+    def _cost(self, tensordict: TensorDictBase, x: Future, y: Future, perm: torch.Tensor | None) -> torch.Tensor:
         """C for the pairs: ``[N, N(, A)]`` or, with a pairing, ``[N(, A)]``."""
         if self.base_encoder is not None:
             return self._pairwise(x.base, y.base, perm)
@@ -482,82 +413,15 @@ class RecursiveMetricLoss(TransitionLoss):
             c = c[torch.arange(batch, device=c.device), perm]
         return c
 
-    def _transition_distance(self, x: _Future, y: _Future, perm: torch.Tensor | None) -> torch.Tensor:
-        """W between the next latents of each action: ``[A, ...]`` (``A = 1`` for same_action)."""
-        if self.transition == "deterministic":
-            # Deterministic dynamics: W1 under l1 is the l1 distance of the next latents.
-            return self._pairwise(x.next, y.next, perm)
-        # Closed-form W2 between diagonal Gaussians: sqrt(|mu1 - mu2|^2 + |s1 - s2|^2).
-        sq = self._pairwise(x.next, y.next, perm, p=2.0).pow(2) + self._pairwise(
-            x.next_std, y.next_std, perm, p=2.0
-        ).pow(2)
-        return sq.clamp_min(0).sqrt()
-
-    def _target(self, tensordict, x: _Future, y: _Future, perm, scale=None):
+    def _target(self, tensordict, x: Future, y: Future, perm, scale=None):
         """``d_hat`` for the pairs of ``x`` and ``y`` (all pairs, or ``(i, perm[i])``), and the
         divisor of C (``base_scale``), computed here unless given."""
         base = self._cost(tensordict, x, y, perm)
         if scale is None:
             scale = base.mean().clamp_min(1e-8) if self.base_scale == "batch_mean" else base.new_ones(())
-        base = base / scale
-        gamma = self.gamma
-        if self.targets == "coupled_walk":
-            # (1 - gamma) sum_{t<n} gamma^t C(x_t, y_t) + gamma^n ||phi_bar(x_n) - phi_bar(y_n)||_1
-            target = (1.0 - gamma) * base
-            for t, (bx, by) in enumerate(zip(x.walk_base, y.walk_base), start=1):
-                target = target + (1.0 - gamma) * gamma**t * self._pairwise(bx, by, perm) / scale
-            n = len(x.walk_base) + 1
-            return target + gamma**n * self._pairwise(x.walk_end, y.walk_end, perm), scale
-        nxt = self._transition_distance(x, y, perm).movedim(0, -1)  # [..., A]
-        if self.targets == "same_action":
-            if base.dim() == nxt.dim():  # an action-dependent C: the pair's own action
-                base = base.gather(-1, self._pair_action(x, perm).unsqueeze(-1)).squeeze(-1)
-            return (1.0 - gamma) * base + gamma * nxt.squeeze(-1), scale
-        if base.dim() == nxt.dim() - 1:
-            base = base.unsqueeze(-1)
-        return reduce_actions((1.0 - gamma) * base + gamma * nxt, self.action_reduction), scale
-
-    def _pair_action(self, x: _Future, perm) -> torch.Tensor:
-        a = x.action
-        return a.unsqueeze(-1).expand(len(a), len(a)) if perm is None else a
+        return self.estimator.target(self, base / scale, x, y, perm, scale), scale
 
     # ------------------------------------------------------------------ encodings
-    def _inputs(self, tensordict: TensorDictBase, obs: torch.Tensor, first: bool, root: NestedKey = ()):
-        """What the target needs encoded for one set of states (flat batches; ``root``: where
-        the set sits in the batch): the inputs of phi_bar and of psi, each a list of
-        ``[N_i, ...]`` observation tensors, states first."""
-        keys = self.tensor_keys
-        n = obs.shape[0]
-        phi_in, psi_in = [obs], [obs]
-        if self.targets == "latent_model" and first:  # phi_bar(x') for the forward model's loss
-            phi_in.append(self._read(tensordict, "next_observation", "the next observations P learns", root))
-        elif self.targets == "successors":
-            succ = self._read(
-                tensordict, "successors", "the next observation of every action, targets='successors'", root
-            )
-            if succ.shape[:2] != (n, self.num_actions) or succ.shape[2:] != obs.shape[1:]:
-                raise ValueError(
-                    f"{key_str(keys.successors)} must be [B, num_actions, *observation] = [{n}, {self.num_actions}, "
-                    f"{', '.join(map(str, obs.shape[1:]))}], got {tuple(succ.shape)}."
-                )
-            phi_in.append(succ.transpose(0, 1).reshape(n * self.num_actions, *obs.shape[1:]))
-        elif self.targets == "same_action":
-            why = "the data's next observations, targets='same_action'"
-            phi_in.append(self._read(tensordict, "next_observation", why, root))
-        elif self.targets == "coupled_walk":
-            walk = self._read(tensordict, "walk", "states along a coupled random walk, targets='coupled_walk'", root)
-            if (
-                walk.dim() != obs.dim() + 1
-                or walk.shape[0] != n
-                or walk.shape[1] < 1
-                or walk.shape[2:] != obs.shape[1:]
-            ):
-                raise ValueError(f"{key_str(keys.walk)} must be [B, n >= 1, *observation], got {tuple(walk.shape)}.")
-            steps = walk.transpose(0, 1)  # [n, B, ...]
-            phi_in.append(steps[-1])  # phi_bar(x_n): the bootstrapped tail
-            psi_in.append(steps[:-1].reshape(-1, *obs.shape[1:]))  # C along steps 1 .. n-1
-        return phi_in, psi_in
-
     @staticmethod
     def _encode(encoder: Callable, tensors: list[torch.Tensor]) -> list[torch.Tensor]:
         """One pass of ``encoder`` over all ``tensors`` (concatenated), split back."""
@@ -566,49 +430,28 @@ class RecursiveMetricLoss(TransitionLoss):
 
     @torch.no_grad()
     def _futures(self, sets: list[tuple[TensorDictBase, torch.Tensor, NestedKey]]):
-        """:class:`_Future` of each ``(tensordict, observation, root)`` set, with one pass of
-        each encoder over everything; also phi_bar(x) and, for ``latent_model``, phi_bar(x') of
-        the first set (the batch)."""
-        inputs = [self._inputs(td, obs, k == 0, root) for k, (td, obs, root) in enumerate(sets)]
+        """:class:`~.estimators.Future` of each ``(tensordict, observation, root)`` set, with one
+        pass of each encoder over everything the estimator asks for; also phi_bar(x) of the
+        first set (the batch) and what the estimator's own losses need of it."""
+        inputs = []
+        for k, (td, obs, root) in enumerate(sets):
+            phi_extra, psi_extra = self.estimator.inputs(self, td, obs, k == 0, root)
+            inputs.append(([obs, *phi_extra], [obs, *psi_extra]))
         phi_in = [t for i in inputs for t in i[0]]
         with self.target_encoder_network_params.to_module(self.encoder_network):
             zbar = iter(self._encode(self.encoder_network, phi_in))
         psi = None
         if self.base_encoder is not None:
             psi = iter(self._encode(self.base_encoder, [t for i in inputs for t in i[1]]))
-        futures, z_target, z_target_next = [], None, None
+        futures, z_target, extra = [], None, None
         for k, ((td, obs, _), (phi_k, psi_k)) in enumerate(zip(sets, inputs)):
-            n = obs.shape[0]
             zbar_k = [next(zbar) for _ in phi_k]
-            psi_k = [next(psi) for _ in psi_k] if psi is not None else [None]
-            f = _Future(base=psi_k[0])
+            psi_k = [next(psi) for _ in psi_k] if psi is not None else [None] * len(psi_k)
+            future, own = self.estimator.future(self, td, obs, zbar_k, psi_k, k == 0)
             if k == 0:
-                z_target = zbar_k[0]
-            if self.targets == "latent_model":
-                f.next, f.next_std = self._model_next(zbar_k[0])
-                if k == 0:
-                    z_target_next = zbar_k[1]
-            elif self.targets == "successors":
-                f.next = zbar_k[1].reshape(self.num_actions, n, -1)
-            elif self.targets == "same_action":
-                f.next = zbar_k[1].unsqueeze(0)
-                f.action = self._action(td) if k == 0 else None  # a pair's action is the batch sample's
-            else:
-                f.walk_end = zbar_k[1]
-                f.walk_base = psi_k[1].reshape(-1, n, psi_k[1].shape[-1])
-            futures.append(f)
-        return futures, z_target, z_target_next
-
-    def _model_next(self, z_target: torch.Tensor):
-        """P(phi_bar(x), a) for every action: ``[A, N, D]`` (and the std for gaussian)."""
-        batch, dim = z_target.shape
-        actions = torch.arange(self.num_actions, device=z_target.device)
-        z_rep = z_target.unsqueeze(0).expand(self.num_actions, batch, dim).reshape(-1, dim)
-        out = self.forward_model(z_rep, actions.repeat_interleave(batch))
-        if self.transition == "deterministic":
-            return out.reshape(self.num_actions, batch, dim), None
-        mean, std = (t.reshape(self.num_actions, batch, dim) for t in out)
-        return mean, std
+                z_target, extra = zbar_k[0], own
+            futures.append(future)
+        return futures, z_target, extra
 
     def _action(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The int64 action indices ``[N]`` of a batch :meth:`_flat_batch` prepared."""
@@ -620,14 +463,14 @@ class RecursiveMetricLoss(TransitionLoss):
     ) -> torch.Tensor:
         """``d_hat`` of eq. 4 for the batch's pairs (no gradient): ``[B, B]``, or ``[B]`` for
         the pairs ``(i, perm[i])``, over the batch flattened to ``B = prod(batch_size)``
-        samples. ``z_target`` (phi_bar of the observations, ``[B, D]``) is used by
-        ``targets="latent_model"`` and computed when not given."""
+        samples. ``z_target`` (phi_bar of the observations, ``[B, D]``) is used by the latent
+        model's targets and computed when not given."""
         tensordict = self._flat_batch(tensordict)
         obs = self._read(tensordict, "observation", "the states")
-        if z_target is not None and self.targets == "latent_model":
+        if z_target is not None and hasattr(self.estimator, "predict"):
             base = self.base_encoder(obs) if self.base_encoder is not None else None
-            nxt, std = self._model_next(z_target)
-            future = _Future(base=base, next=nxt, next_std=std)
+            nxt, std = self.estimator.predict(self, z_target)
+            future = Future(base=base, next=nxt, next_std=std)
         else:
             (future,), _, _ = self._futures([(tensordict, obs, ())])
         return self._target(tensordict, future, future, perm)[0]
@@ -675,22 +518,16 @@ class RecursiveMetricLoss(TransitionLoss):
                     (*root, name),
                 )
             )
-        futures, z_target, z_target_next = self._futures(sets)
+        futures, z_target, extra = self._futures(sets)
         with torch.no_grad():
             target, scale = self._target(tensordict, futures[0], futures[0], perm)
 
         z_all = self.encoder_network(torch.cat([o for _, o, _ in sets], 0))
         z = z_all.split([batch] + [rows] * len(self.partners))
         latent = self._pairwise(z[0], z[0], perm)
-        mask = None
-        if self.targets == "same_action":
-            action = self._action(tensordict)
-            mask = (action.unsqueeze(-1) == action.unsqueeze(0)) if perm is None else (action == action[perm])
+        mask = self.estimator.pair_mask(self, tensordict, batch, perm)
+        if mask is not None:
             mask = mask.to(latent.dtype)
-        elif self.targets == "coupled_walk" and tensordict.get(keys.walk_action, None) is not None:
-            seq = tensordict.get(keys.walk_action).reshape(batch, -1)  # pairs walked by the same actions
-            same = (seq.unsqueeze(1) == seq.unsqueeze(0)).all(-1) if perm is None else (seq == seq[perm]).all(-1)
-            mask = None if bool(same.all()) else same.to(latent.dtype)
         out = {
             "loss_metric": self._error(latent, target, mask),
             "target_distance": target.mean().detach(),
@@ -705,14 +542,7 @@ class RecursiveMetricLoss(TransitionLoss):
             out[f"loss_{name}_pairs"] = weight * self._error(pair_latent, pair_target, kind=self.partner_loss)
             out[f"{name}_target_distance"] = pair_target.mean().detach()
             out[f"{name}_latent_distance"] = pair_latent.mean().detach()
-
-        if self.targets == "latent_model":
-            # The forward model learns on target latents; no gradient reaches any encoder.
-            action = self._action(tensordict)
-            prediction = self.forward_model(z_target, action)
-            if self.transition == "deterministic":
-                out["loss_forward"] = F.mse_loss(prediction.float(), z_target_next.float())
-            else:
-                mean, std = prediction
-                out["loss_forward"] = F.gaussian_nll_loss(mean.float(), z_target_next.float(), std.float().pow(2))
+        # The estimator's own terms (the latent model learns on target latents: no gradient
+        # reaches any encoder).
+        out.update(self.estimator.losses(self, tensordict, z_target, extra))
         return TensorDict(out, batch_size=[])
