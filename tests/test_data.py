@@ -298,3 +298,25 @@ def test_load_dataset_checks_the_records(tmp_path, small_dataset, key, value, ph
         load_dataset(broken, check=check)
     load_dataset(broken, check="none")  # unchecked: opens
     load_dataset(small_dataset, check="full")  # the intact dataset passes
+
+
+@pytest.mark.parametrize("swap", ["within", "past_done"])
+def test_load_dataset_refuses_records_out_of_step_order(tmp_path, small_dataset, swap):
+    broken = tmp_path / "broken"
+    shutil.copytree(small_dataset, broken)
+    td = load_dataset(broken, check="none").storage._storage
+    episode = td["episode"].long()
+    done = td["next", "done"].reshape(-1)
+    moves = (td["next", "achieved_goal"] != td["achieved_goal"]).any(-1)
+    same = episode[1:] == episode[:-1]
+    if swap == "within":  # two records of one episode, both moving the agent, in the wrong order
+        i = int(torch.nonzero(same & moves[:-1] & moves[1:] & ~done[:-1])[0])
+        phrase = "jumps between records"
+    else:  # a done record moved before the record that precedes it
+        i = int(torch.nonzero(same & done[1:])[0])
+        phrase = "goes on after its done record"
+    first, second = td[i].clone(), td[i + 1].clone()
+    td[i], td[i + 1] = second, first
+    with pytest.raises(DatasetError, match=phrase):
+        load_dataset(broken, check="full")
+    load_dataset(small_dataset, check="full")

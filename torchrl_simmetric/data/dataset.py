@@ -417,7 +417,8 @@ def load_dataset(
             ``"obstacle_near"``, ``"move"``: :data:`~torchrl_simmetric.data.nav2d_codec.PARTNER_KINDS`),
             under ``("partners", kind)`` (``RecursiveMetricLoss(partners=...)``).
         check: how much of the records is checked before use (actions in range, Nav2D cells on
-            the grid, episode ids inside the episode table): ``"sample"``
+            the grid, episode ids inside the episode table, each episode's records in step
+            order): ``"sample"``
             (default: the first, a middle and the last 65,536 records, a few ms), ``"full"``
             (every record, in chunks), ``"none"``. A bad record raises :class:`DatasetError`.
 
@@ -484,6 +485,29 @@ def _check_records(path: Path, transitions: TensorDict, num_episodes: int, codec
         episode = td.get("episode").long()
         if bool(((episode < 0) | (episode >= num_episodes)).any()):
             raise DatasetError(f"{where} point outside the episode table (0-{num_episodes - 1}); collect it again.")
+        _check_order(where, td, episode)
+
+
+def _check_order(where: str, td: TensorDict, episode: torch.Tensor) -> None:
+    """Records of one episode are stored in step order: an episode's done record is followed by
+    another episode, and each record of an episode starts where the one before it ended."""
+    same = episode[1:] == episode[:-1]
+    done = td.get(("next", "done"), None)
+    if done is not None and bool((same & done.reshape(len(episode))[:-1]).any()):
+        i = int(torch.nonzero(same & done.reshape(len(episode))[:-1])[0])
+        raise DatasetError(
+            f"{where}: episode {int(episode[i])} goes on after its done record (record {i} of the chunk): "
+            "records are out of order; collect it again."
+        )
+    start, end = td.get("achieved_goal", None), td.get(("next", "achieved_goal"), None)
+    if start is not None and end is not None:
+        jump = same & (end[:-1] != start[1:]).reshape(len(same), -1).any(-1)
+        if bool(jump.any()):
+            i = int(torch.nonzero(jump)[0])
+            raise DatasetError(
+                f"{where}: episode {int(episode[i])} jumps between records {i} and {i + 1} of the chunk (one "
+                "does not start where the one before it ended): records are out of order; collect it again."
+            )
 
 
 def make_dataset_env(path_or_meta: str | os.PathLike | dict, **kwargs):
