@@ -66,6 +66,7 @@ nav:
       - Pretraining psi and phi: pretraining.md
       - DQN + HER and Fig. 2: dqn_her.md
       - The point mass: point_mass.md
+      - Distractors: distractors.md
   - Results:
       - Results: results.md
       - Fidelity to the exact metric: fidelity.md

@@ -1,10 +1,13 @@
 """Batched Nav2D throughput against a straightforward single-env NumPy implementation.
 
     python benchmarks/bench_nav2d_env.py [--batch 1024] [--steps 2000] [--numpy-steps 100000]
+        [--distractors 8 --distractor-noise 0.05]
 
 Both run random actions with automatic resets (episodes end at the goal or after 50 steps),
 in the same process, one after the other. The torch env is driven through TorchRL's public
 ``step_and_maybe_reset`` (what collectors call), so TorchRL's own per-step work is included.
+With ``--distractors k``, the torch env also runs with k distractors (and the noise), side by
+side with the plain one, and the ratio of the two rates is printed.
 """
 
 from __future__ import annotations
@@ -88,12 +91,12 @@ def bench_numpy(steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def bench_torch(batch: int, steps: int, device: str) -> dict[str, float]:
+def bench_torch(batch: int, steps: int, device: str, **env_kwargs) -> dict[str, float]:
     """Random actions through ``step_and_maybe_reset``; the time split into the env's own
     ``_step`` and ``_reset`` (inside them: ``_output``, which copies the episode's fixed
     observation planes into a fresh tensor and marks the agents, and the drawing of new
     worlds) and the rest, which is TorchRL's work around them."""
-    env = Nav2DEnv(batch_size=(batch,), device=device, seed=0)
+    env = Nav2DEnv(batch_size=(batch,), device=device, seed=0, **env_kwargs)
     spent = {"_step": 0.0, "_reset": 0.0, "draw": 0.0, "_output": 0.0}
 
     def timed(name, fn):
@@ -140,6 +143,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--numpy-steps", type=int, default=100_000)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--distractors", type=int, default=0, help="also time the env with k distractors")
+    parser.add_argument("--distractor-noise", type=float, default=0.0)
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
     numpy_rate = bench_numpy(args.numpy_steps)
@@ -156,6 +161,14 @@ def main() -> None:
         f"  of which _output       : {res['_output']:8.0f} us (the fresh observation tensors: one per step, a second"
         " for the root whenever a world resets)"
     )
+    if args.distractors or args.distractor_noise:
+        extra = {"distractors": args.distractors, "distractor_noise": args.distractor_noise}
+        with_d = bench_torch(args.batch, args.steps, args.device, **extra)
+        plain = bench_torch(args.batch, args.steps, args.device)  # again, beside it
+        print(
+            f"with {args.distractors} distractors, noise {args.distractor_noise}: {with_d['rate']:12,.0f} env steps/s "
+            f"against {plain['rate']:,.0f} without (run again beside it): {with_d['rate'] / plain['rate']:.2f} x"
+        )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,8 @@ class Nav2DGymEnv(gymnasium.Env):
 
     The dynamics, layouts and expert are those of :class:`~torchrl_simmetric.envs.Nav2DEnv`
     (``batch_size=()``, on the CPU), which this class steps. Observations are dicts with
-    ``"observation"`` (float32 ``[3, H, W]``), ``"achieved_goal"`` and ``"desired_goal"``
-    (int64 ``[2]``), as gymnasium-robotics goal envs use; ``compute_reward`` follows that API
+    ``"observation"`` (float32 ``[3, H, W]``; ``[4, H, W]`` with distractors), ``"achieved_goal"``
+    and ``"desired_goal"`` (int64 ``[2]``), as gymnasium-robotics goal envs use; ``compute_reward`` follows that API
     too. The episode limit is the env's own ``max_steps``, reported as ``truncated``.
 
     Args:
@@ -51,7 +51,7 @@ class Nav2DGymEnv(gymnasium.Env):
         size = self.torch_env.grid_size
         cell = spaces.Box(0, size - 1, shape=(2,), dtype=np.int64)
         self.observation_space = spaces.Dict(
-            observation=spaces.Box(-1.0, 1.0, shape=(3, size, size), dtype=np.float32),
+            observation=spaces.Box(-1.0, 1.0, shape=(self.torch_env.num_channels, size, size), dtype=np.float32),
             achieved_goal=cell,
             desired_goal=cell,
         )
@@ -94,11 +94,15 @@ class Nav2DGymEnv(gymnasium.Env):
         return reached.astype(np.float32) - 1.0
 
     def render(self):
-        """RGB ``[H, W, 3]`` uint8: obstacles red, agent green, goal blue (as in the paper)."""
+        """RGB ``[H, W, 3]`` uint8: obstacles red, agent green, goal blue (as in the paper),
+        distractors grey."""
         if self._td is None:
             return None
         grid = (self._td.get("observation").cpu().numpy() > 0).transpose(1, 2, 0)
-        return (grid * 255).astype(np.uint8)
+        rgb = (grid[..., :3] * 255).astype(np.uint8)
+        if grid.shape[-1] == 4:  # distractors in grey where nothing else is drawn
+            rgb[grid[..., 3] & ~grid[..., :3].any(-1)] = 128
+        return rgb
 
 
 def register_gymnasium_envs() -> None:

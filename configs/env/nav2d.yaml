@@ -7,3 +7,5 @@ obstacle_diameter: 1   # a d x d square; the released code's diameter=1 paints 2
 min_goal_dist: 10
 max_steps: 50
 layout: random         # or: corridor (paper Fig. 4), or any registered layout
+distractors: 0         # moving objects the agent cannot affect, in a fourth channel (paper: none); docs/distractors.md
+distractor_noise: 0.0  # per-cell, per-step probability that the distractor channel is on (paper: none)

@@ -16,8 +16,17 @@ __all__ = ["encode", "latent_spread", "obstacle_attention", "attention_by_distan
 def encode(
     encoder: nn.Module, observations: torch.Tensor, *, batch_size: int = 2048, autocast: bool = True
 ) -> torch.Tensor:
-    """Latents of ``observations`` in chunks, in float32 (bf16 autocast on the way)."""
+    """Latents of ``observations`` in chunks, in float32 (bf16 autocast on the way).
+
+    Nav2D states that the analysis renders have the paper's 3 channels; an encoder of an env
+    with distractors (4 input channels) sees them with an empty distractor channel (all -1),
+    so that its yardstick, attention and corridor figures measure the agent's world alone
+    (the invariance score measures the distractors' share)."""
     device = next(encoder.parameters()).device
+    shape = getattr(encoder, "observation_shape", None)
+    if shape is not None and observations.dim() == 4 and observations.shape[1] == 3 and tuple(shape)[0] == 4:
+        empty = torch.full_like(observations[:, :1], -1.0)
+        observations = torch.cat([observations, empty], 1)
     out = []
     for chunk in observations.split(batch_size):
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):

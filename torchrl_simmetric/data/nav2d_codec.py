@@ -12,7 +12,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.transforms import Transform
 
-from torchrl_simmetric.envs.grid import NUM_ACTIONS, l1_distance_map, move, neighbour_cells, render_observation
+from torchrl_simmetric.envs.grid import (
+    NUM_ACTIONS,
+    bounce_step,
+    l1_distance_map,
+    move,
+    neighbour_cells,
+    render_observation,
+)
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
 
 __all__ = ["Nav2DCodec", "Nav2DDecoder", "PARTNER_KINDS", "goal_reached", "sparse_goal_reward"]
@@ -49,6 +56,8 @@ class Nav2DCodec:
         self.env_kwargs = dict(env_kwargs)
         self.grid_size = int(env_kwargs.get("grid_size", 20))
         self.cell_dtype = _cell_dtype(self.grid_size)
+        self.distractors = int(env_kwargs.get("distractors", 0))
+        self.distractor_noise = float(env_kwargs.get("distractor_noise", 0.0))
 
     def make_env(self, **kwargs) -> Nav2DEnv:
         return Nav2DEnv(**{**self.env_kwargs, **kwargs})
@@ -63,7 +72,7 @@ class Nav2DCodec:
         a cell for analysis)."""
         cell = self.cell_dtype
         nxt = frames.get("next")
-        return TensorDict(
+        record = TensorDict(
             {
                 "episode": episode.to(torch.int32),
                 "action": frames.get("action").to(torch.int8),
@@ -77,6 +86,10 @@ class Nav2DCodec:
             },
             batch_size=frames.batch_size,
         )
+        if self.distractors:  # 2 x k cells per record; the noise is drawn again when rendering
+            record.set("distractors", frames.get("distractor_cells").to(cell))
+            record.set(("next", "distractors"), nxt.get("distractor_cells").to(cell))
+        return record
 
     def decoder(
         self, episodes: TensorDictBase | None, device: torch.device | str | None = None, **targets
@@ -85,7 +98,7 @@ class Nav2DCodec:
         ``targets``: ``show_goal``, ``successors``, ``walk_steps``, ``walk_groups``, ``partners``
         (see :class:`Nav2DDecoder`)."""
         obstacles = None if episodes is None else episodes.get("obstacles")
-        return Nav2DDecoder(obstacles, device=device, **targets)
+        return Nav2DDecoder(obstacles, device=device, distractor_noise=self.distractor_noise, **targets)
 
     def goal_reached(self, records: TensorDictBase) -> torch.Tensor:
         """The hindsight goal test on stored records: bool ``[*B, 1]``, see :func:`goal_reached`."""
@@ -103,7 +116,11 @@ class Nav2DDecoder(Transform):
     {-1, 1} from the obstacle map and the stored agent cells, the goal channel either masked
     (-1, the offline datasets) or drawn at ``"desired_goal"`` (hindsight replay, where the goal
     may have been relabelled). Casts the action and cells to int64 and the reward to float32,
-    as the env emits them, and moves the batch to ``device``.
+    as the env emits them, and moves the batch to ``device``. Records of an env with
+    distractors (``"distractors"`` and ``("next", "distractors")``, their cells) get the fourth
+    channel too, with fresh ``distractor_noise``; the states derived from a record (successors,
+    walks, partners) keep its distractors, which move on along a walk by a random walk shared
+    like the walk's actions (a coupling: the same moves for every state of a pair).
 
     Args:
         obstacles: bool ``[E, H, W]`` obstacle map of every episode (a memory-mapped tensor,
@@ -130,6 +147,7 @@ class Nav2DDecoder(Transform):
         walk_steps: length of the coupled random walk to render (0: none).
         walk_groups: how many random action sequences a batch's walks use.
         partners: kinds of partner states to draw.
+        distractor_noise: per-cell probability that the distractor channel is on (the env's).
     """
 
     def __init__(
@@ -142,8 +160,10 @@ class Nav2DDecoder(Transform):
         walk_steps: int = 0,
         walk_groups: int = 1,
         partners=(),
+        distractor_noise: float = 0.0,
     ):
         super().__init__()
+        self.distractor_noise = float(distractor_noise)
         self.obstacles = obstacles
         self.show_goal = show_goal
         self.out_device = torch.device(device) if device is not None else torch.device("cpu")
@@ -159,25 +179,35 @@ class Nav2DDecoder(Transform):
         self.walk_groups = int(walk_groups)
         self.partners = tuple(partners)
 
-    def _views(self, obstacles, agent, action, goal, walk_actions) -> dict:
-        """Observation, next under ``action``, and (as enabled) successors and the walk."""
-        out = {"observation": render_observation(obstacles, agent, goal)}
-        out[("next", "observation")] = render_observation(obstacles, move(obstacles, agent, action), goal)
+    def _render(self, obstacles, agent, goal, distractors):
+        return render_observation(obstacles, agent, goal, distractors, self.distractor_noise)
+
+    def _views(self, obstacles, agent, action, goal, walk_actions, distractors=None) -> dict:
+        """Observation, next under ``action``, and (as enabled) successors and the walk;
+        ``distractors``: None, or the distractor cells now and next, and the walk's
+        directions ``[G, n, k]``."""
+        now, nxt, walk_dirs = distractors if distractors is not None else (None, None, None)
+        out = {"observation": self._render(obstacles, agent, goal, now)}
+        out[("next", "observation")] = self._render(obstacles, move(obstacles, agent, action), goal, nxt)
         n = len(agent)
         if self.successors:
             cells = neighbour_cells(obstacles, agent)  # [N, 4, 2]
-            frames = render_observation(
+            frames = self._render(
                 obstacles.repeat_interleave(NUM_ACTIONS, 0),
                 cells.reshape(-1, 2),
                 None if goal is None else goal.repeat_interleave(NUM_ACTIONS, 0),
+                None if nxt is None else nxt.repeat_interleave(NUM_ACTIONS, 0),  # they move whatever the action
             )
             out[("successors", "observation")] = frames.reshape(n, NUM_ACTIONS, *frames.shape[1:])
         if walk_actions is not None:  # [G, n]: sample i walks sequence i mod G
-            per_sample = walk_actions[torch.arange(n, device=agent.device) % len(walk_actions)]  # [N, n]
-            cell, frames = agent, []
+            group = torch.arange(n, device=agent.device) % len(walk_actions)
+            per_sample = walk_actions[group]  # [N, n]
+            cell, frames, dist = agent, [], now
             for t in range(per_sample.shape[1]):
                 cell = move(obstacles, cell, per_sample[:, t])
-                frames.append(render_observation(obstacles, cell, goal))
+                if dist is not None:
+                    dist = bounce_step(dist, walk_dirs[group, t], obstacles.shape[-1])
+                frames.append(self._render(obstacles, cell, goal, dist))
             out[("walk", "observation")] = torch.stack(frames, 1)
             out[("walk", "action")] = per_sample
         return out
@@ -220,18 +250,27 @@ class Nav2DDecoder(Transform):
         nxt_agent = tensordict.get(("next", "achieved_goal")).reshape(-1, 2).to(dev, torch.int64)
         goal = tensordict.get("desired_goal").to(dev, torch.int64)
         shown = goal.reshape(-1, 2) if self.show_goal else None
-        obs = render_observation(obstacles, agent, shown)
-        nxt_obs = render_observation(obstacles, nxt_agent, shown)
+        distractors = None
+        if "distractors" in tensordict.keys():
+            k = tensordict.get("distractors").shape[-2]
+            now = tensordict.get("distractors").reshape(-1, k, 2).to(dev, torch.int64)
+            later = tensordict.get(("next", "distractors")).reshape(-1, k, 2).to(dev, torch.int64)
+            dirs = None
+            if self.walk_steps:  # the distractors' moves along the walk, shared like its actions
+                dirs = torch.randint(NUM_ACTIONS, (self.walk_groups, self.walk_steps, k)).to(dev)
+            distractors = (now, later, dirs)
+        obs = self._render(obstacles, agent, shown, None if distractors is None else distractors[0])
+        nxt_obs = self._render(obstacles, nxt_agent, shown, None if distractors is None else distractors[1])
         nxt = tensordict.get("next")
         extra = {}
         if self.successors or self.walk_steps or self.partners:
             action = tensordict.get("action").reshape(-1).to(dev, torch.int64)
             walk = torch.randint(NUM_ACTIONS, (self.walk_groups, self.walk_steps)).to(dev) if self.walk_steps else None
-            mine = self._views(obstacles, agent, action, shown, walk)
+            mine = self._views(obstacles, agent, action, shown, walk, distractors)
             extra = {k: v for k, v in mine.items() if isinstance(k, tuple) and k[0] in ("successors", "walk")}
             for kind in self.partners:
                 p_obstacles, p_agent = self._partner(kind, obstacles, agent, shown)
-                for key, value in self._views(p_obstacles, p_agent, action, shown, walk).items():
+                for key, value in self._views(p_obstacles, p_agent, action, shown, walk, distractors).items():
                     extra[("partners", kind, *((key,) if isinstance(key, str) else key))] = value
             extra = {k: v.reshape(*shape, *v.shape[1:]) for k, v in extra.items()}
         out = TensorDict(

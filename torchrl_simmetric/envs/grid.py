@@ -6,6 +6,8 @@ Everything here works on whole batches of worlds at once, in pure torch, on any 
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 #: Cell displacement of each Nav2D action: 0 = row+1, 1 = col+1, 2 = row-1, 3 = col-1.
@@ -139,6 +141,46 @@ def move(obstacles: torch.Tensor, cell: torch.Tensor, action: torch.Tensor) -> t
     return torch.where((inside & ~blocked).unsqueeze(-1), target, cell)
 
 
+def bounce_step(cells: torch.Tensor, direction: torch.Tensor, size: int) -> torch.Tensor:
+    """One step of a distractor's random walk: ``cells`` int64 ``[..., 2]`` moved in
+    ``direction`` ``[...]`` (an action index: :data:`ACTION_DELTAS`), a move off the
+    ``size x size`` grid going the opposite way; obstacles do not stop it."""
+    deltas = torch.tensor(ACTION_DELTAS, dtype=cells.dtype, device=cells.device)
+    delta = deltas.index_select(0, direction.reshape(-1)).view(*direction.shape, 2)
+    moved = cells + delta
+    off = (moved < 0) | (moved >= size)
+    return torch.where(off, cells - delta, moved)
+
+
+def random_directions(shape: tuple[int, int], generator: torch.Generator | None, device) -> torch.Tensor:
+    """Uniform directions in ``[0, 4)`` of shape ``[N, k]``, from 2-bit fields of one random
+    int64 per 31 of them (a draw per direction costs more than the walk itself)."""
+    n, k = shape
+    bits = torch.randint(2**62, (n, -(-k // 31)), generator=generator, device=device)
+    slot = torch.arange(k, device=device)
+    return (bits.index_select(1, slot // 31) >> (2 * (slot % 31))) & 3
+
+
+def draw_distractors(
+    channel: torch.Tensor, cells: torch.Tensor | None, noise: float, generator: torch.Generator | None = None
+) -> None:
+    """Mark a distractor channel in place: ``channel`` float32 ``[N, H, W]`` (contiguous, all
+    -1 on entry) gets +1 at ``cells`` int ``[N, k, 2]`` and, for ``noise`` > 0, at each cell
+    independently with probability ``noise``. The noise is drawn sparsely and exactly: a
+    Poisson number of uniformly random cells at rate ``-log(1 - noise)`` per cell leaves each
+    cell off with probability ``1 - noise``, independently of the others."""
+    n, height, width = channel.shape
+    plane = height * width
+    flat = channel.view(-1)
+    if noise:
+        rate = torch.tensor(-math.log1p(-float(noise)) * n * plane, dtype=torch.float64)
+        hits = int(torch.poisson(rate, generator=generator))
+        flat.index_fill_(0, torch.randint(n * plane, (hits,), generator=generator, device=channel.device), 1.0)
+    if cells is not None and cells.shape[1]:
+        base = torch.arange(n, device=channel.device).unsqueeze(1) * plane
+        flat.index_fill_(0, (cells[..., 0].long() * width + cells[..., 1].long() + base).reshape(-1), 1.0)
+
+
 def neighbour_cells(obstacles: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
     """The cell each of the 4 actions leads to from ``cell``: int64 ``[N, 4, 2]``."""
     return torch.stack([move(obstacles, cell, torch.full_like(cell[:, 0], action)) for action in range(NUM_ACTIONS)], 1)
@@ -148,20 +190,34 @@ def render_observation(
     obstacles: torch.Tensor,
     agent: torch.Tensor,
     goal: torch.Tensor | None,
+    distractors: torch.Tensor | None = None,
+    noise: float = 0.0,
+    generator: torch.Generator | None = None,
 ) -> torch.Tensor:
-    """The paper's Nav2D image: float32 ``[N, 3, H, W]`` in {-1, 1} (obstacles, agent, goal).
+    """The paper's Nav2D image: float32 ``[N, 3, H, W]`` in {-1, 1} (obstacles, agent, goal),
+    ``[N, 4, H, W]`` with distractors (channel 3, see :func:`draw_distractors`).
 
     Args:
         obstacles: bool ``[N, H, W]``.
         agent: int ``[N, 2]`` agent cells.
         goal: int ``[N, 2]`` goal cells, or ``None`` for a masked goal channel (all -1, as in
             the offline datasets).
+        distractors: int ``[N, k, 2]`` distractor cells (``None``: no distractor channel,
+            unless ``noise`` > 0).
+        noise: per-cell probability that the distractor channel is on.
+        generator: of the noise.
     """
     n, height, width = obstacles.shape
-    out = torch.full((n, 3, height * width), -1.0, dtype=torch.float32, device=obstacles.device)
+    channels = 4 if (distractors is not None or noise) else 3
+    out = torch.full((n, channels, height * width), -1.0, dtype=torch.float32, device=obstacles.device)
     out[:, 0] = obstacles.reshape(n, height * width).to(torch.float32) * 2 - 1
     ones = out.new_ones(n, 1)
     out[:, 1].scatter_(1, (agent[:, 0] * width + agent[:, 1]).long().unsqueeze(-1), ones)
     if goal is not None:
         out[:, 2].scatter_(1, (goal[:, 0] * width + goal[:, 1]).long().unsqueeze(-1), ones)
-    return out.view(n, 3, height, width)
+    out = out.view(n, channels, height, width)
+    if channels == 4:
+        channel = torch.full((n, height, width), -1.0, device=obstacles.device)
+        draw_distractors(channel, distractors, noise, generator)
+        out[:, 3] = channel
+    return out

@@ -19,9 +19,12 @@ from torchrl_simmetric.envs.grid import (
     ACTION_DELTAS,
     MAX_GRID_SIZE,
     NUM_ACTIONS,
+    bounce_step,
     distance_at,
     distance_planes,
+    draw_distractors,
     neighbour_cells,
+    random_directions,
 )
 from torchrl_simmetric.envs.layouts import Nav2DParams, WorldPool, get_layout
 
@@ -40,7 +43,8 @@ class Nav2DEnv(StatefulBatchedEnv):
 
     ## Observation Space
     ``"observation"``: float32 ``[*B, 3, H, W]`` with values in {-1, 1}: channel 0 the
-    obstacles, channel 1 the agent, channel 2 the goal (the paper's ``grid * 2 - 1``).
+    obstacles, channel 1 the agent, channel 2 the goal (the paper's ``grid * 2 - 1``). With
+    distractors (or distractor noise) a fourth channel, ``[*B, 4, H, W]``, shows them.
     ``"achieved_goal"`` (the agent's cell) and ``"desired_goal"`` (the goal cell): int64
     ``[*B, 2]``, (row, col).
 
@@ -60,9 +64,25 @@ class Nav2DEnv(StatefulBatchedEnv):
     free cells, the goal uniform over free cells at L1 distance >= ``min_goal_dist``, the
     whole draw repeated until a path from start to goal exists.
 
+    ## Distractors
+    ``distractors=k`` adds k objects the agent cannot affect: each starts on a uniformly random
+    cell and moves one cell every step in a uniformly random direction, bouncing off the walls
+    (a move off the grid goes the opposite way) and passing over obstacles, agent and goal. They
+    are drawn in channel 3 and change nothing else: the worlds, the agent's moves, reward,
+    termination and the expert's choices are those of the same seed without them (they draw
+    from a generator of their own). ``distractor_noise=p``: every cell of channel 3 is also
+    switched on with probability p at every step. :meth:`redraw_distractors` redraws that
+    channel of any observation (the hook the analysis' invariance score uses). With
+    distractors the env also emits ``"distractor_cells"`` int64 ``[*B, k, 2]`` (what datasets
+    record to render the channel again); :attr:`distractor_cells` are the current ones.
+
     ## Episode End
     ``terminated`` when the agent reaches the goal; ``truncated`` after ``max_steps`` steps
     without reaching it; ``done = terminated | truncated``.
+
+    ## Version History
+    * 0.3: ``distractors`` and ``distractor_noise`` (a fourth observation channel).
+    * 0.1: the paper's env.
 
     ## Arguments
     Args:
@@ -75,6 +95,8 @@ class Nav2DEnv(StatefulBatchedEnv):
         layout: name of a registered layout: ``"random"`` (default) or ``"corridor"``.
 
     Keyword Args:
+        distractors: moving objects the agent cannot affect (0, the paper: none).
+        distractor_noise: per-cell, per-step probability that channel 3 is on (0: none).
         batch_size: number of worlds, ``()`` for one or ``(N,)``.
         device: where all state and outputs live.
         seed: seed of the env's ``torch.Generator`` (drawn from torch's global RNG if None). The
@@ -95,7 +117,7 @@ class Nav2DEnv(StatefulBatchedEnv):
 
     NUM_ACTIONS = NUM_ACTIONS
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 (the env's documented constructor)
         self,
         grid_size: int = 20,
         num_obstacles: int = 15,
@@ -104,6 +126,8 @@ class Nav2DEnv(StatefulBatchedEnv):
         max_steps: int = 50,
         layout: str = "random",
         *,
+        distractors: int = 0,
+        distractor_noise: float = 0.0,
         batch_size: Sequence[int] | torch.Size = (),
         device: torch.device | str | None = None,
         seed: int | None = None,
@@ -115,7 +139,12 @@ class Nav2DEnv(StatefulBatchedEnv):
             ("obstacle_diameter", obstacle_diameter, 1),
             ("min_goal_dist", min_goal_dist, 1),
             ("max_steps", max_steps, 1),
+            ("distractors", distractors, 0),
         )
+        if isinstance(distractor_noise, bool) or not 0.0 <= float(distractor_noise) < 1.0:
+            raise ValueError(
+                f"distractor_noise must be a probability in [0, 1), got {distractor_noise!r} (0: no noise)."
+            )
         if grid_size > MAX_GRID_SIZE:
             raise ValueError(f"grid_size must be <= {MAX_GRID_SIZE}, got {grid_size}.")
         if min_goal_dist > 2 * (grid_size - 1):
@@ -133,12 +162,16 @@ class Nav2DEnv(StatefulBatchedEnv):
         self.obstacle_diameter = obstacle_diameter
         self.min_goal_dist = min_goal_dist
         self.max_steps = max_steps
+        self.distractors = int(distractors)
+        self.distractor_noise = float(distractor_noise)
+        self.num_channels = 4 if (self.distractors or self.distractor_noise) else 3
         device = torch.device(device) if device is not None else torch.device("cpu")
         super().__init__(device=device, batch_size=batch_size)
         self._num_worlds = batch_size.numel() if len(batch_size) else 1
         self._make_spec()
         self._generator = torch.Generator(device=self.device)
         self._expert_generator = torch.Generator(device=self.device)
+        self._distractor_generator = torch.Generator(device=self.device)
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
         self._worlds = WorldPool(
@@ -157,6 +190,8 @@ class Nav2DEnv(StatefulBatchedEnv):
             "min_goal_dist": self.min_goal_dist,
             "max_steps": self.max_steps,
             "layout": self.layout_name,
+            **({"distractors": self.distractors} if self.distractors else {}),
+            **({"distractor_noise": self.distractor_noise} if self.distractor_noise else {}),
         }
 
     # ------------------------------------------------------------------ specs and state
@@ -164,12 +199,18 @@ class Nav2DEnv(StatefulBatchedEnv):
         size, shape, dev = self.grid_size, self.batch_size, self.device
         cell = Bounded(0, size - 1, shape=(*shape, 2), dtype=torch.int64, device=dev)
         self.observation_spec = Composite(
-            observation=Bounded(-1.0, 1.0, shape=(*shape, 3, size, size), dtype=torch.float32, device=dev),
+            observation=Bounded(
+                -1.0, 1.0, shape=(*shape, self.num_channels, size, size), dtype=torch.float32, device=dev
+            ),
             achieved_goal=cell,
             desired_goal=cell.clone(),
             shape=shape,
             device=dev,
         )
+        if self.distractors:
+            self.observation_spec["distractor_cells"] = Bounded(
+                0, size - 1, shape=(*shape, self.distractors, 2), dtype=torch.int64, device=dev
+            )
         self.action_spec, self.reward_spec, self.done_spec = goal_task_specs(self.NUM_ACTIONS, shape, dev)
 
     def _allocate_state(self) -> None:
@@ -185,7 +226,9 @@ class Nav2DEnv(StatefulBatchedEnv):
         self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
         # The parts of the observation that stay fixed during an episode (obstacles, goal, an
         # empty agent channel), so that a step only copies it and marks the agent.
-        self._static_obs = torch.full((n, 3, size, size), -1.0, device=dev)
+        channels = self.num_channels
+        self._static_obs = torch.full((n, channels, size, size), -1.0, device=dev)
+        self._distractor_cells = torch.zeros(n, self.distractors, 2, dtype=torch.int64, device=dev)
         self._goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
         # BFS distance to the goal as bitboards (see grid.distance_planes), for the expert: it
         # depends on the episode only, so it is computed once, when the world is drawn.
@@ -200,7 +243,7 @@ class Nav2DEnv(StatefulBatchedEnv):
         self._cell_of = torch.stack((rows, cols), -1)
         self._obs_index_of = rows * size + cols
         self._pad_base = torch.arange(n, device=dev) * (width * width)
-        self._obs_base = torch.arange(n, device=dev) * (3 * size * size) + size * size  # agent channel
+        self._obs_base = torch.arange(n, device=dev) * (channels * size * size) + size * size  # agent channel
         self._offsets = torch.tensor([dr * width + dc for dr, dc in ACTION_DELTAS], dtype=torch.int64, device=dev)
         self._all_actions = torch.arange(NUM_ACTIONS, device=dev).expand(n, NUM_ACTIONS)
         self._last_observation = None  # the latest emitted observation (kept alive, see _is_current)
@@ -210,6 +253,7 @@ class Nav2DEnv(StatefulBatchedEnv):
             return
         self._generator.manual_seed(int(seed))
         self._expert_generator.manual_seed(int(seed) + 1)
+        self._distractor_generator.manual_seed(int(seed) + 2)
         self._worlds.clear()  # worlds drawn under the old seed must not leak into the new one
 
     # ------------------------------------------------------------------ reset / step
@@ -226,17 +270,21 @@ class Nav2DEnv(StatefulBatchedEnv):
         k = n if idx is None else len(idx)
         if k:
             obstacles, start, goal, reached, planes = self._worlds.take(k)
-            static = torch.full((k, 3, size * size), -1.0, device=dev)
+            channels = self.num_channels
+            static = torch.full((k, channels, size * size), -1.0, device=dev)
             static[:, 0].masked_fill_(obstacles.reshape(k, size * size), 1.0)
             goal_flat = goal[:, 0] * size + goal[:, 1]
             static.view(-1).index_fill_(
-                0, goal_flat + torch.arange(k, device=dev) * (3 * size * size) + 2 * size * size, 1.0
+                0, goal_flat + torch.arange(k, device=dev) * (channels * size * size) + 2 * size * size, 1.0
             )
             padded = torch.nn.functional.pad(obstacles, (1, 1, 1, 1), value=True).reshape(k, -1)
             if idx is None:
                 idx = torch.arange(n, device=dev)
             self._goal.index_copy_(0, idx, goal)
-            self._static_obs.index_copy_(0, idx, static.view(k, 3, size, size))
+            self._static_obs.index_copy_(0, idx, static.view(k, channels, size, size))
+            if self.distractors:
+                cells = torch.randint(size, (k, self.distractors, 2), generator=self._distractor_generator, device=dev)
+                self._distractor_cells.index_copy_(0, idx, cells)
             self._padded.index_copy_(0, idx, padded)
             self._reached.index_copy_(0, idx, reached)
             self._planes.index_copy_(0, idx, planes)
@@ -253,10 +301,16 @@ class Nav2DEnv(StatefulBatchedEnv):
         """The env's current worlds as a tensordict (plus ``entries``)."""
         obs = self._static_obs.clone()
         obs.view(-1).index_fill_(0, self._obs_index_of.index_select(0, self._pos) + self._obs_base, 1.0)
+        if self.num_channels == 4:
+            channel = torch.full_like(obs[:, 3], -1.0)
+            draw_distractors(channel, self._distractor_cells, self.distractor_noise, self._distractor_generator)
+            obs[:, 3] = channel
         self._last_observation = obs
         entries.update(
             observation=obs, achieved_goal=self._cell_of.index_select(0, self._pos), desired_goal=self._goal.clone()
         )
+        if self.distractors:
+            entries["distractor_cells"] = self._distractor_cells.clone()
         shape = self.batch_size
         if not len(shape):
             entries = {key: value.reshape(value.shape[1:]) for key, value in entries.items()}
@@ -278,6 +332,8 @@ class Nav2DEnv(StatefulBatchedEnv):
         action = self._check_action(tensordict.get("action", None))
         self._pos = pos = self._moved(action)
         self._steps += 1
+        if self.distractors:
+            self._distractor_cells = self._walked(self._distractor_cells, self._distractor_generator)
         terminated = pos == self._goal_pos
         done = terminated | (self._steps >= self.max_steps)
         return self._output(
@@ -297,6 +353,32 @@ class Nav2DEnv(StatefulBatchedEnv):
         target = pos + self._offsets.index_select(0, action.reshape(-1)).view(action.shape)
         blocked = self._padded.view(-1).take(target + base)
         return torch.where(blocked, pos, target)
+
+    # ------------------------------------------------------------------ distractors
+    @property
+    def distractor_cells(self) -> torch.Tensor:
+        """The distractors' current cells: int64 ``[*B, distractors, 2]`` (row, col)."""
+        return self._distractor_cells.clone().reshape(*self.batch_size, self.distractors, 2)
+
+    def _walked(self, cells: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """One random-walk step of every distractor ``[N, k, 2]``, bouncing off the walls."""
+        return bounce_step(cells, random_directions(cells.shape[:2], generator, cells.device), self.grid_size)
+
+    def redraw_distractors(self, observation: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A copy of ``observation`` ``[..., 4, H, W]`` with only the distractor channel redrawn:
+        ``distractors`` uniformly random cells (and fresh noise); everything the agent can
+        affect is unchanged. The hook of the analysis' invariance score."""
+        if self.num_channels != 4:
+            raise ValueError("redraw_distractors needs an env with distractors (distractors=k or distractor_noise=p).")
+        size = self.grid_size
+        if observation.shape[-3:] != (4, size, size):
+            raise ValueError(f"observation must be [..., 4, {size}, {size}], got {tuple(observation.shape)}.")
+        flat = observation.reshape(-1, 4, size, size).clone()
+        cells = torch.randint(size, (flat.shape[0], self.distractors, 2), generator=generator, device=flat.device)
+        channel = torch.full_like(flat[:, 3], -1.0)
+        draw_distractors(channel, cells, self.distractor_noise, generator)
+        flat[:, 3] = channel
+        return flat.reshape(observation.shape)
 
     # ------------------------------------------------------------------ expert
     def _is_current(self, observation: torch.Tensor, goal: torch.Tensor) -> bool:
@@ -346,7 +428,7 @@ class Nav2DEnv(StatefulBatchedEnv):
         else:
             reached, planes, nxt = None, None, None
         if nxt is None:
-            obstacles = obs.reshape(-1, 3, size, size)[:, 0].to(self.device) > 0
+            obstacles = obs.reshape(-1, obs.shape[-3], size, size)[:, 0].to(self.device) > 0
             if reached is None:
                 reached, planes = distance_planes(obstacles, goal)
             nxt = neighbour_cells(obstacles, agent)

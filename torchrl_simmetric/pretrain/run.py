@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import time
 from collections.abc import Callable
@@ -16,6 +17,7 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
+from torchrl_simmetric.data.dataset import CODECS
 from torchrl_simmetric.folders import stamp_summary
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, build_encoder, data_init_, load_encoder, save_encoder
 from torchrl_simmetric.precision import resolve_autocast
@@ -80,7 +82,14 @@ def _named_dataset(settings: PretrainSettings) -> Path:
             f"the dataset at {path} holds {meta['env']['name']} transitions but env={data.env_name}: pass "
             f"env={meta['env']['name']} (the encoder config follows the env), or a {data.env_name} dataset."
         )
-    recorded = meta["env"]["kwargs"]
+    # Arguments a dataset does not record (written before they existed, or left out at their
+    # default, as distractors=0 is) had the env constructor's default.
+    defaults = {
+        name: p.default
+        for name, p in inspect.signature(CODECS[meta["env"]["name"]].env_class.__init__).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
+    recorded = {**defaults, **meta["env"]["kwargs"]}
     differ = {k: v for k, v in data.env_kwargs.items() if k in recorded and recorded[k] != v}
     if differ:
         now = " ".join(f"env.{k}={v}" for k, v in differ.items())

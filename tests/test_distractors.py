@@ -1,0 +1,159 @@
+"""Nav2D with distractors: moving objects the agent cannot affect, in a fourth channel."""
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_simmetric.envs import Nav2DEnv
+
+SMALL = dict(grid_size=8, num_obstacles=3, obstacle_diameter=2, min_goal_dist=4, max_steps=12)
+
+
+def rollout(env, steps, seed=5):
+    """Expert and random actions mixed (drawn here, not by the env), with automatic resets."""
+    gen = torch.Generator().manual_seed(seed)
+    td = env.reset()
+    frames = []
+    for _ in range(steps):
+        expert = env.expert_action(td)
+        random = torch.randint(4, expert.shape, generator=gen)
+        td.set("action", torch.where(torch.rand(expert.shape, generator=gen) < 0.3, random, expert))
+        step, td = env.step_and_maybe_reset(td)
+        frames.append((step.clone(), env.distractor_cells if env.distractors else None))
+    return frames
+
+
+def test_distractors_change_nothing_but_their_channel():
+    plain = Nav2DEnv(**SMALL, batch_size=(6,), seed=3)
+    busy = Nav2DEnv(**SMALL, distractors=3, distractor_noise=0.1, batch_size=(6,), seed=3)
+    assert busy.observation_spec["observation"].shape == (6, 4, 8, 8)
+    episodes = 0
+    for (a, _), (b, _) in zip(rollout(plain, 60), rollout(busy, 60), strict=True):
+        assert torch.equal(a["observation"], b["observation"][:, :3])
+        assert torch.equal(a["next", "observation"], b["next", "observation"][:, :3])
+        assert torch.equal(a["action"], b["action"])  # the expert chose the same moves
+        for key in ("achieved_goal", "desired_goal"):
+            assert torch.equal(a[key], b[key]) and torch.equal(a["next", key], b["next", key])
+        for key in ("reward", "done", "terminated", "truncated"):
+            assert torch.equal(a["next", key], b["next", key])
+        episodes += int(a["next", "done"].sum())
+    assert episodes >= 6  # resets happened along the way
+
+
+def test_distractors_random_walk_bounces_and_is_drawn():
+    env = Nav2DEnv(**{**SMALL, "max_steps": 100}, distractors=4, batch_size=(16,), seed=0)
+    td = env.reset()
+    before = env.distractor_cells
+    seen = torch.zeros(4, dtype=torch.long)
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(80):  # env.step without resets: the walk alone moves them
+        td.set("action", torch.randint(4, (16,), generator=gen))
+        td = env.step(td)["next"]
+        after = env.distractor_cells
+        moved = after - before
+        assert bool(((after >= 0) & (after < 8)).all()), "a distractor left the grid"
+        assert bool((moved.abs().sum(-1) == 1).all()), "each distractor moves exactly one cell per step"
+        for i, d in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1))):
+            seen[i] += int((moved == torch.tensor(d)).all(-1).sum())
+        # channel 3 is +1 exactly on the distractors' cells (no noise here)
+        drawn = torch.full((16, 8, 8), -1.0)
+        drawn[torch.arange(16).repeat_interleave(4), after[..., 0].reshape(-1), after[..., 1].reshape(-1)] = 1.0
+        assert torch.equal(td["observation"][:, 3], drawn)
+        before = after
+    share = seen / seen.sum()
+    assert bool(((share > 0.2) & (share < 0.3)).all()), f"directions not uniform: {share.tolist()}"
+    # a distractor in a corner that moves off the grid comes back in
+    cells = torch.tensor([[[0, 0]]]).expand(1, 400, 2).contiguous()
+    walked = env._walked(cells, torch.Generator().manual_seed(0))
+    assert set(map(tuple, walked[0].tolist())) == {(1, 0), (0, 1)}
+
+
+def test_distractor_noise_has_the_asked_density():
+    env = Nav2DEnv(**SMALL, distractor_noise=0.2, batch_size=(32,), seed=1)
+    on = [float((step["next", "observation"][:, 3] > 0).float().mean()) for step, _ in rollout(env, 40)]
+    assert abs(sum(on) / len(on) - 0.2) < 0.01  # 32 x 64 cells x 40 steps: s.e. ~0.0016
+
+
+def test_redraw_distractors_changes_only_their_channel():
+    env = Nav2DEnv(**SMALL, distractors=2, batch_size=(5,), seed=0)
+    obs = env.reset()["observation"]
+    new = env.redraw_distractors(obs, torch.Generator().manual_seed(1))
+    assert torch.equal(new[:, :3], obs[:, :3]) and not torch.equal(new[:, 3], obs[:, 3])
+    shown = (new[:, 3] > 0).flatten(1).sum(-1)
+    assert bool(((shown >= 1) & (shown <= 2)).all())  # two distractors, possibly on one cell
+    with pytest.raises(ValueError, match="needs an env with distractors"):
+        Nav2DEnv(**SMALL).redraw_distractors(obs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, phrase",
+    [
+        ({"distractors": -1}, "distractors must be an integer >= 0"),
+        ({"distractors": 1.5}, "distractors must be an integer >= 0"),
+        ({"distractor_noise": 1.0}, r"distractor_noise must be a probability in \[0, 1\)"),
+        ({"distractor_noise": -0.1}, r"distractor_noise must be a probability"),
+    ],
+)
+def test_bad_distractor_settings_are_refused(kwargs, phrase):
+    with pytest.raises(ValueError, match=phrase):
+        Nav2DEnv(**SMALL, **kwargs)
+
+
+def test_distractor_env_specs_and_constructor_kwargs():
+    env = Nav2DEnv(**SMALL, distractors=2, distractor_noise=0.05, batch_size=(3,), seed=0)
+    check_env_specs(env)
+    kwargs = env.constructor_kwargs
+    assert kwargs["distractors"] == 2 and kwargs["distractor_noise"] == 0.05
+    assert "distractors" not in Nav2DEnv(**SMALL).constructor_kwargs  # the plain env's record is unchanged
+    assert Nav2DEnv(**kwargs).observation_spec["observation"].shape[-3] == 4
+
+
+def test_the_gymnasium_env_takes_distractors():
+    import gymnasium
+
+    import torchrl_simmetric  # noqa: F401 (registers the id)
+
+    env = gymnasium.make("torchrl_simmetric/Nav2D-v0", render_mode="rgb_array", **SMALL, distractors=2)
+    obs, _ = env.reset(seed=0)
+    assert obs["observation"].shape == (4, 8, 8) and env.observation_space["observation"].shape == (4, 8, 8)
+    obs, *_ = env.step(0)
+    assert env.observation_space.contains(obs)
+    assert env.render().shape == (8, 8, 3)
+
+
+def test_distractors_flow_through_a_dataset(tmp_path):
+    from torchrl_simmetric.data import CollectionSettings, collect_dataset, load_dataset, load_dataset_meta
+
+    env_kwargs = {**SMALL, "distractors": 3}
+    out = collect_dataset(
+        tmp_path / "ds",
+        CollectionSettings(env_kwargs=env_kwargs, num_transitions=512, num_envs=16, frames_per_batch=256),
+        progress=False,
+    )
+    meta = load_dataset_meta(out)
+    assert meta["env"]["kwargs"]["distractors"] == 3
+    plain = collect_dataset(
+        tmp_path / "plain",
+        CollectionSettings(env_kwargs=SMALL, num_transitions=512, num_envs=16, frames_per_batch=256),
+        progress=False,
+    )
+    per_transition = meta["bytes_on_disk"] / 512 - load_dataset_meta(plain)["bytes_on_disk"] / 512
+    assert 0 < per_transition <= 2 * 3 * 2 + 1  # two cells of int8 per distractor, now and next
+    rb = load_dataset(out, batch_size=64, successors=True, walk_steps=3, partners=("move",), check="full")
+    batch = rb.sample()
+    assert batch["observation"].shape == (64, 4, 8, 8)
+    raw = rb.storage[batch["index"]]
+    for key, cells in (("observation", raw["distractors"]), (("next", "observation"), raw["next", "distractors"])):
+        drawn = torch.full((64, 8, 8), -1.0)
+        cells = cells.long()
+        drawn[torch.arange(64).repeat_interleave(3), cells[..., 0].reshape(-1), cells[..., 1].reshape(-1)] = 1.0
+        assert torch.equal(batch[key][:, 3], drawn), key
+    # every successor shows the next distractors (they move whatever the action)
+    for a in range(4):
+        assert torch.equal(batch["successors", "observation"][:, a, 3], batch["next", "observation"][:, 3])
+    assert torch.equal(batch["partners", "move", "observation"][:, 3], batch["observation"][:, 3])
+    # along the walk each distractor moves one cell a step, the same move for every sample of a group
+    walk = batch["walk", "observation"][:, :, 3]
+    assert walk.shape == (64, 3, 8, 8) and bool(((walk > 0).flatten(2).sum(-1) >= 1).all())
+    # channels 0-2 are those of a plain render: the agent's world is untouched
+    assert bool(((batch["observation"][:, 1] > 0).flatten(1).sum(-1) == 1).all())
