@@ -24,6 +24,7 @@ def small_dataset(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_folder_records_env_and_collection(small_dataset):
     meta = json.loads((small_dataset / "meta.json").read_text())
     assert meta["num_transitions"] == 20_000

@@ -121,6 +121,7 @@ def test_the_gymnasium_env_takes_distractors():
     assert env.render().shape == (8, 8, 3)
 
 
+@pytest.mark.slow
 def test_distractors_flow_through_a_dataset(tmp_path):
     from torchrl_simmetric.data import CollectionSettings, collect_dataset, load_dataset, load_dataset_meta
 

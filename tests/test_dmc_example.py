@@ -42,6 +42,7 @@ def example():
     return module
 
 
+@pytest.mark.slow
 def test_env_gives_one_joint_categorical_action_and_stacked_uint8_frames(example):
     import torch
     from tensordict import TensorDict
@@ -62,6 +63,7 @@ def test_env_gives_one_joint_categorical_action_and_stacked_uint8_frames(example
     ]
 
 
+@pytest.mark.slow
 def test_dmc_point_mass_example_runs_and_prints_its_accuracy(example):
     proc = subprocess.run(
         [sys.executable, str(EXAMPLE), "--quick"],

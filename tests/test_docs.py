@@ -28,6 +28,7 @@ def site(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_mkdocs_build_strict(site):
     assert (site / "index.html").exists()
     assert (site / "api" / "objectives" / "index.html").exists()
@@ -51,6 +52,7 @@ def _module_all(module: str) -> list[str]:
     return []
 
 
+@pytest.mark.slow
 def test_api_pages_cover_every_public_name(site):
     missing = []
     for page in sorted((ROOT / "docs" / "api").glob("*.md")):
@@ -87,6 +89,7 @@ def test_readme_is_short_and_keeps_the_test_command():
     assert "pytest" in match["cmd"]
 
 
+@pytest.mark.slow
 def test_the_generated_results_tables_are_up_to_date():
     proc = subprocess.run(
         [sys.executable, str(ROOT / "docs" / "make_tables.py"), "--check"], cwd=ROOT, capture_output=True, text=True

@@ -84,6 +84,7 @@ def _train_on_empty_6x6(**overrides):
     return train_dqn_her(encoder, DQNSettings(**{**settings, **overrides}))
 
 
+@pytest.mark.slow
 def test_dqn_her_from_scratch_solves_an_empty_6x6_grid():
     # 6 x 6 and 2,000 steps (was 8 x 8 and 4,000: ~110 s of the suite): seeds 0-2 reached a greedy
     # success rate of 1.00 / 0.96 / 1.00 (0.9-0.98 at 1,500 steps), AMD EPYC, 1 thread.
@@ -93,6 +94,7 @@ def test_dqn_her_from_scratch_solves_an_empty_6x6_grid():
     assert out["eval_success_rate"] >= 0.9, out["history"]
 
 
+@pytest.mark.slow
 def test_timings_split_the_network_passes_by_the_part_they_run_in():
     """What bench_dqn.py reads: every part is timed, the network's forward time is the sum of
     its shares inside collect / loss / evaluation, each share fits inside its part, and the
@@ -121,6 +123,7 @@ def test_timings_split_the_network_passes_by_the_part_they_run_in():
     assert out["env_steps"] == 200
 
 
+@pytest.mark.slow
 def test_the_released_loop_learns_from_the_first_transition():
     """One env, one update per env step, warmup_steps=0 with buffer.her_mode=stored: the first
     update comes after the very first env step (the released code's loop)."""
@@ -144,6 +147,7 @@ def test_the_released_loop_learns_from_the_first_transition():
     assert out["history"][-1]["epsilon"] == pytest.approx(0.2 + 0.7 * math.exp(-60 / 10_000), abs=1e-6)
 
 
+@pytest.mark.slow
 def test_dqn_her_with_stored_hindsight_copies_solves_an_empty_6x6_grid():
     # The released code's HER (one relabelled copy per episode) and epsilon schedule, learning
     # from the first transition, on the same budget as the sampled-relabelling run above.

@@ -43,6 +43,7 @@ def fake_pretrain_run(folder, grid_size):
     return folder
 
 
+@pytest.mark.slow
 def test_recipe_writes_the_contract_summary(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
@@ -63,6 +64,7 @@ def test_recipe_writes_the_contract_summary(tmp_path):
     assert (out / "logs" / "dqn_her" / "scalars" / "eval_success_rate.csv").exists()
 
 
+@pytest.mark.slow
 def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     run = fake_pretrain_run(tmp_path / "pre", 8)
     summary = run_dqn_her_from_config(
@@ -110,6 +112,7 @@ def test_encoder_for_another_grid_is_refused(tmp_path):
     assert not (tmp_path / "y").exists()
 
 
+@pytest.mark.slow
 def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
 
     out = tmp_path / "run"

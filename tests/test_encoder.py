@@ -90,6 +90,7 @@ def test_scale_output_scales_the_latent_exactly():
         enc.scale_output_(0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("init", ["torch", "kaiming"])
 def test_init_from_data_revives_constant_dims_and_gives_every_dim_the_target_spread(init):
     obs, held_out = nav2d_states(256, seed=0), nav2d_states(256, seed=1)
@@ -157,6 +158,7 @@ def _move_readout(encoder, x, x_next, action, train=2000):
     return clf.score(d[train:], action[train:])
 
 
+@pytest.mark.slow
 def test_agent_gain_makes_a_fresh_encoder_s_features_tell_the_move():
     # psi's plateau: the agent's move is barely readable from a fresh encoder's max-pooled
     # features; with the agent's first-layer weights x10 a linear readout of z' - z tells the

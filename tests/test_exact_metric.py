@@ -85,6 +85,7 @@ def train_on_tabular_mdp(gamma, reduction, steps=1500, num_states=10, num_action
     return learned[iu[0], iu[1]], exact[iu[0], iu[1]]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gamma", [0.5, 0.75])
 @pytest.mark.parametrize("reduction", ["mean", "max"])
 def test_loss_learns_the_exact_metric(gamma, reduction):

@@ -78,6 +78,7 @@ def test_q_actor_refuses_a_continuous_action_spec_with_the_fix():
         make_q_actor(GymEnv("Pendulum-v1"), MLPEncoder(3))
 
 
+@pytest.mark.slow
 def test_cartpole_example_runs_and_learns_inverse_dynamics():
     proc = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "cartpole.py"), "--quick"],

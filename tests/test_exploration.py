@@ -14,6 +14,7 @@ def _eps_after(module, steps, chunk):
     return float(module.eps)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunk", [1, 16])
 def test_exponential_schedule_follows_the_released_formula(chunk):
     module = make_egreedy(Categorical(4), eps_init=0.9, eps_end=0.2, eps_steps=10_000, schedule="exponential")

@@ -19,6 +19,7 @@ def test_make_and_check_env():
     assert env.action_space.n == 4
 
 
+@pytest.mark.slow
 def test_module_id_form_imports_the_package_in_a_fresh_interpreter():
     code = (
         "import gymnasium\n"
@@ -46,6 +47,7 @@ def test_same_dynamics_as_the_torch_env():
             break
 
 
+@pytest.mark.slow
 def test_expert_solves_gym_episodes_and_errors_are_clear():
     env = gymnasium.make("torchrl_simmetric/Nav2D-v0").unwrapped
     with pytest.raises(RuntimeError, match="before reset"):

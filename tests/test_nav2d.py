@@ -68,6 +68,7 @@ def test_obstacle_diameter_paints_squares():
     assert set(counts.tolist()) <= {4, 6, 9} and 9 in counts.tolist()
 
 
+@pytest.mark.slow
 def test_dynamics_match_reference_over_random_rollouts():
     env = Nav2DEnv(batch_size=(64,), seed=2, max_steps=30)
     td = env.reset()

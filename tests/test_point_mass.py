@@ -57,6 +57,7 @@ def box_distance(position, obstacles):
     return out
 
 
+@pytest.mark.slow
 def test_the_agent_never_passes_through_obstacles_or_walls():
     env = EgocentricPointMassEnv(**{**SMALL, "num_obstacles": 14}, batch_size=(8,), seed=1)
     radius, size = env.physics["agent_radius"], env.grid_size

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from torchrl_simmetric.data import PointMassCodec, load_dataset
@@ -46,6 +47,7 @@ def test_records_decode_to_the_env_observations():
     assert torch.allclose(out["velocity"], data["velocity"], rtol=1e-2, atol=1e-2)
 
 
+@pytest.mark.slow
 def test_collect_recipe_and_load_dataset(tmp_path):
     out = tmp_path / "pm"
     overrides = [f"env.{k}={v}" for k, v in SMALL.items()]
@@ -83,6 +85,7 @@ def test_collect_recipe_and_load_dataset(tmp_path):
     assert set(batch["action"].unique().tolist()) <= set(range(8))
 
 
+@pytest.mark.slow
 def test_pretraining_runs_on_the_point_mass(tmp_path):
     from hydra import compose, initialize_config_dir
 
@@ -166,6 +169,7 @@ def test_hindsight_replay_on_the_point_mass_relabels_goal_reward_termination_and
             assert bool((cos > 0.9).all())
 
 
+@pytest.mark.slow
 def test_dqn_recipe_runs_on_the_point_mass(tmp_path):
     from hydra import compose, initialize_config_dir
 

@@ -44,6 +44,7 @@ def config(*overrides):
         return compose("pretrain", overrides=[*TINY, *overrides])
 
 
+@pytest.mark.slow
 def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
@@ -106,6 +107,7 @@ def test_recipe_writes_encoders_logs_figures_and_summary(tmp_path):
         assert encoder.env["kwargs"]["grid_size"] == 8
 
 
+@pytest.mark.slow
 def test_resume_continues_with_identical_state(tmp_path, dataset):
     base = [f"dataset={dataset}", "single_step.steps=10", "analysis.enabled=false"]
     straight = run_pretraining_from_config(config(*base, "multi_step.steps=20", f"out_dir={tmp_path / 'a'}"))
@@ -144,6 +146,7 @@ def test_bad_input_is_refused_before_training(tmp_path, dataset):
         load_encoder(tmp_path / "r", "both")
 
 
+@pytest.mark.slow
 def test_bad_settings_are_refused_before_any_work(tmp_path, dataset):
     out = tmp_path / "never"
     for override, match in [
@@ -377,6 +380,7 @@ def test_from_run_trains_phi_on_the_data_psi_was_trained_on(tmp_path, dataset):
     assert not (tmp_path / "never").exists()
 
 
+@pytest.mark.slow
 def test_side_by_side_trains_psi_and_phi_together_and_resumes_exactly(tmp_path, dataset):
     """side_by_side=true (the released code): one stage, psi and phi for multi_step.steps each,
     psi's forward term included; stopped halfway and resumed, it ends where an unbroken run does."""

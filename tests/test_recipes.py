@@ -19,6 +19,7 @@ def run_recipe(name, *overrides, cwd=ROOT):
     return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
+@pytest.mark.slow
 def test_collect_recipe_writes_a_loadable_dataset(tmp_path):
     out = tmp_path / "ds"
     proc = run_recipe(
@@ -44,6 +45,7 @@ def test_collect_recipe_writes_a_loadable_dataset(tmp_path):
     assert len(rb) == 4000 and rb.sample()["observation"].shape == (16, 3, 8, 8)
 
 
+@pytest.mark.slow
 def test_collect_recipe_reports_bad_input_before_work(tmp_path):
     proc = run_recipe("collect.py", "env.layout=maze", f"out_dir={tmp_path / 'x'}", "progress=false")
     assert proc.returncode != 0
@@ -65,6 +67,7 @@ TINY_PRETRAIN = [
 ]
 
 
+@pytest.mark.slow
 def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     out = tmp_path / "rep"
     dqn = ["total_steps=80", "warmup_steps=20", "eval.every=40", "eval.episodes=4"]
@@ -86,6 +89,7 @@ def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
     assert set(results) == {"multi_step", "single_step", "none"} and results["none"]["seeds"] == 2
 
 
+@pytest.mark.slow
 def test_reproduce_runs_on_the_point_mass_with_a_launcher_without_n_jobs(tmp_path):
     """The point mass end to end, through another Hydra launcher (a cluster's submitit_slurm has
     no n_jobs; here the basic one, which runs the sweep in one process) that gets the sweep
@@ -134,6 +138,7 @@ def test_reproduce_runs_on_the_point_mass_with_a_launcher_without_n_jobs(tmp_pat
     assert summary["config"]["env"]["name"] == "point_mass"
 
 
+@pytest.mark.slow
 def test_collect_recipe_overwrite_of_the_working_directory_deletes_nothing(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     proc = run_recipe(
@@ -144,6 +149,7 @@ def test_collect_recipe_overwrite_of_the_working_directory_deletes_nothing(tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
+@pytest.mark.slow
 def test_reproduce_runs_through_the_submitit_local_launcher(tmp_path):
     """The cluster path (launcher=submitit_slurm) with jobs as local processes: the same code,
     hydra-submitit-launcher's submitit_local."""
@@ -166,6 +172,7 @@ def test_reproduce_runs_through_the_submitit_local_launcher(tmp_path):
     assert set(json.loads((out / "results.json").read_text())) == {"none"}
 
 
+@pytest.mark.slow
 def test_reproduce_refuses_bad_inits_before_the_pretraining(tmp_path):
     out = tmp_path / "rep"
     proc = run_recipe("reproduce.py", f"out_dir={out}", "inits=[foo]", "progress=false")

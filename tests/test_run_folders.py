@@ -145,6 +145,7 @@ def test_reproduce_rerun_with_other_pretrain_overrides_is_refused_before_any_sta
     assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == [".torchrl_simmetric.json"]
 
 
+@pytest.mark.slow
 def test_a_dataset_folder_or_a_stranger_folder_is_never_claimed_as_a_run(tmp_path, monkeypatch):
     from torchrl_simmetric.data import CollectionSettings, collect_dataset
 

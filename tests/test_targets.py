@@ -81,6 +81,7 @@ def train(targets, steps, *, walk_steps=3, seed=0, lr=3e-3, tau=0.05, **kwargs):
     return learned[iu[0], iu[1]], exact[iu[0], iu[1]]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("targets", ["successors", "same_action", "coupled_walk"])
 def test_each_target_mode_learns_the_exact_metric(targets):
     # coupled_walk: a one-step walk here; longer walks sample noisier targets (a 2-step walk

@@ -171,6 +171,7 @@ class Swappable(nn.Module):
         return self.encoder(observation)
 
 
+@pytest.mark.slow
 def test_yardstick_probe_measures_on_schedule_against_one_reference_and_resumes(tmp_path):
     from torchrl_simmetric.analysis.probe import HISTORY_FILE, YardstickProbe, yardstick_states
 
