@@ -71,6 +71,8 @@ analysis:
                             # 20 x 20 and ~2-4 s on 10 x 10 (2-core CPU): it encodes H*W states per cell
   yardstick_every: 100      # Nav2D: the same yardstick every this many phi steps, against one exact solve
                             # (yardstick_steps.json / .png; 0: off); each costs a few hundred encodes
+  invariance_states: 256    # env.distractors > 0: states of the invariance score (docs/distractors.md)
+  invariance_walks: 16      # coupled walks per state of the exact metric's invariance on psi
 seed: 0
 device: cpu
 out_dir: outputs/pretrain/${env.name}_${now:%Y-%m-%d_%H-%M-%S}

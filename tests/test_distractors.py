@@ -158,3 +158,77 @@ def test_distractors_flow_through_a_dataset(tmp_path):
     assert walk.shape == (64, 3, 8, 8) and bool(((walk > 0).flatten(2).sum(-1) >= 1).all())
     # channels 0-2 are those of a plain render: the agent's world is untouched
     assert bool(((batch["observation"][:, 1] > 0).flatten(1).sum(-1) == 1).all())
+
+
+class _Channels(torch.nn.Module):
+    """A fixed random linear encoder of the chosen channels only."""
+
+    def __init__(self, channels, size=8, seed=0):
+        super().__init__()
+        self.channels = list(channels)
+        self.linear = torch.nn.Linear(len(self.channels) * size * size, 16)
+        torch.nn.init.normal_(self.linear.weight, generator=torch.Generator().manual_seed(seed))
+        self.observation_shape = (4, size, size)
+
+    def forward(self, obs):
+        return self.linear(obs[:, self.channels].flatten(1))
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.1])
+def test_invariance_score_is_zero_for_an_encoder_blind_to_the_distractors(noise):
+    from torchrl_simmetric.analysis import invariance_score, invariance_states, metric_invariance
+
+    states = invariance_states({**SMALL, "distractors": 2, "distractor_noise": noise}, num_states=64, seed=0)
+    blind, seeing, only = _Channels([0, 1, 2]), _Channels([0, 1, 2, 3]), _Channels([3])
+    assert invariance_score(blind, states)["score"] == 0.0
+    assert invariance_score(seeing, states)["score"] > 0.1
+    assert invariance_score(only, states)["move_change"] == 0.0  # the agent's move is invisible to it (same noise)
+    # the metric on psi: exactly 0 for a blind psi (every coupled pair differs in distractors only)
+    assert metric_invariance(blind, states, walks=2)["score"] == 0.0
+    seen = metric_invariance(seeing, states, walks=2)
+    assert seen["score"] > 0 and seen["horizon"] == 25  # gamma 0.75: 0.75^25 < 1e-3
+
+
+def test_the_invariance_score_needs_distractors():
+    from torchrl_simmetric.analysis import invariance_states
+
+    with pytest.raises(ValueError, match="needs an env with distractors"):
+        invariance_states(SMALL)
+
+
+@pytest.mark.slow
+def test_pretraining_on_distractors_reports_the_invariance_of_every_encoder(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "run"
+    overrides = [f"env.{k}={v}" for k, v in SMALL.items()] + [
+        "env.distractors=2",
+        f"out_dir={out}",
+        "num_transitions=3000",
+        "num_envs=32",
+        "single_step.steps=20",
+        "multi_step.steps=10",
+        "batch_size=16",
+        "encoder.latent_dim=16",
+        "encoder.hidden_channels=[8,8,8,8,8]",
+        "analysis.num_states=2",
+        "analysis.tsne_states=40",
+        "analysis.exact_states=0",
+        "analysis.yardstick_every=0",
+        "analysis.invariance_states=16",
+        "analysis.invariance_walks=1",
+        "progress=false",
+    ]
+    proc = subprocess.run(
+        [sys.executable, str(root / "recipes" / "pretrain.py"), *overrides], capture_output=True, text=True, cwd=root
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    invariance = json.loads((out / "summary.json").read_text())["analysis"]["invariance"]
+    for kind in ("single_step", "multi_step", "metric_on_psi"):
+        assert invariance[kind]["score"] >= 0, kind
+    assert len(invariance["distractor_attention_by_distance"]["multi_step"]) == 9
+    assert (out / "distractor_attention.png").exists()

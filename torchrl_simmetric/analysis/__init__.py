@@ -3,7 +3,13 @@ of motion in the point mass (Fig. 5), and exact metrics on tabular MDPs (an orac
 losses) and the yardstick of phi's fidelity to them, at the end of a run and as phi trains
 (``probe``)."""
 
-from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention
+from torchrl_simmetric.analysis.attention import (
+    attention_by_distance,
+    distractor_attention,
+    encode,
+    latent_spread,
+    obstacle_attention,
+)
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio
 from torchrl_simmetric.analysis.exact_metric import (
     YardstickReference,
@@ -15,10 +21,14 @@ from torchrl_simmetric.analysis.exact_metric import (
     yardstick_of,
     yardstick_reference,
 )
+from torchrl_simmetric.analysis.invariance import invariance_score, invariance_states, metric_invariance
 from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, towards_share
 from torchrl_simmetric.analysis.probe import YardstickProbe, cached_reference, yardstick_hooks
 
 __all__ = [
+    "invariance_score",
+    "invariance_states",
+    "metric_invariance",
     "YardstickProbe",
     "YardstickReference",
     "attention_by_distance",
@@ -26,6 +36,7 @@ __all__ = [
     "cached_reference",
     "corridor_distances",
     "corridor_states",
+    "distractor_attention",
     "egocentric_attention",
     "encode",
     "exact_corridor_ratio",

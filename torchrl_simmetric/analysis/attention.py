@@ -9,7 +9,7 @@ from torch import nn
 from torchrl_simmetric.envs.grid import l1_distance_map, render_observation
 from torchrl_simmetric.modules.io import latent_spread
 
-__all__ = ["encode", "latent_spread", "obstacle_attention", "attention_by_distance"]
+__all__ = ["encode", "latent_spread", "obstacle_attention", "distractor_attention", "attention_by_distance"]
 
 
 @torch.no_grad()
@@ -62,20 +62,44 @@ def obstacle_attention(
     """
     n, height, width = obstacles.shape
     cells = height * width
-    base = render_observation(obstacles, agent, None)
-    z0 = encode(encoder, base, batch_size=batch_size, autocast=autocast)
-    attention = torch.empty(n, cells)
-    for i in range(n):
-        variants = base[i].expand(cells, 3, height, width).clone()
-        variants[:, 0].view(cells, cells).fill_diagonal_(1.0)  # variant c: an obstacle at cell c
-        z = encode(encoder, variants, batch_size=batch_size, autocast=autocast)
-        attention[i] = (z - z0[i]).abs().sum(-1).cpu()
+    attention = _cell_attention(encoder, render_observation(obstacles, agent, None), 0, batch_size, autocast)
     excluded = obstacles.reshape(n, cells).clone().cpu()
     rows = torch.arange(n)
     excluded[rows, (agent[:, 0] * width + agent[:, 1]).cpu()] = True
     if goal is not None:
         excluded[rows, (goal[:, 0] * width + goal[:, 1]).cpu()] = True
     return attention.masked_fill(excluded, float("nan")).reshape(n, height, width)
+
+
+def _cell_attention(encoder, base: torch.Tensor, channel: int, batch_size: int, autocast: bool) -> torch.Tensor:
+    """``[N, H * W]``: the l1 change of the latent of each state of ``base`` when ``channel``
+    is switched on at each cell in turn."""
+    n, channels, height, width = base.shape
+    cells = height * width
+    z0 = encode(encoder, base, batch_size=batch_size, autocast=autocast)
+    attention = torch.empty(n, cells)
+    for i in range(n):
+        variants = base[i].expand(cells, channels, height, width).clone()
+        variants[:, channel].view(cells, cells).fill_diagonal_(1.0)  # variant c: the channel on at cell c
+        z = encode(encoder, variants, batch_size=batch_size, autocast=autocast)
+        attention[i] = (z - z0[i]).abs().sum(-1).cpu()
+    return attention
+
+
+@torch.no_grad()
+def distractor_attention(
+    encoder: nn.Module, obstacles: torch.Tensor, agent: torch.Tensor, *, batch_size: int = 2048, autocast: bool = True
+) -> torch.Tensor:
+    """Fig. 3 for the distractor channel: for each state (rendered with no distractor) and each
+    cell c, the l1 change of the latent when one distractor is placed at c. Distractors pass
+    over everything, so no cell is excluded. ``encoder`` reads 4-channel observations.
+
+    Returns:
+        float32 ``[N, H, W]``.
+    """
+    n, height, width = obstacles.shape
+    base = render_observation(obstacles, agent, None, torch.zeros(n, 0, 2, dtype=torch.int64))
+    return _cell_attention(encoder, base, 3, batch_size, autocast).reshape(n, height, width)
 
 
 def attention_by_distance(

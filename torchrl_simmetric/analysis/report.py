@@ -24,9 +24,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from torchrl_simmetric.analysis.attention import attention_by_distance, encode, latent_spread, obstacle_attention  # noqa: E402
+from torchrl_simmetric.analysis.attention import (  # noqa: E402
+    attention_by_distance,
+    distractor_attention,
+    encode,
+    latent_spread,
+    obstacle_attention,
+)
 from torchrl_simmetric.analysis.corridor import corridor_distances, corridor_states, exact_corridor_ratio  # noqa: E402
 from torchrl_simmetric.analysis.exact_metric import summarise_yardstick, yardstick_of  # noqa: E402
+from torchrl_simmetric.analysis.invariance import invariance_score, invariance_states, metric_invariance  # noqa: E402
 from torchrl_simmetric.analysis.point_mass import (  # noqa: E402
     attention_by_motion,
     egocentric_attention,
@@ -67,6 +74,8 @@ DEFAULTS = {
     "seed": 123,
     "exact_states": 8,
     "exact_cells_per_distance": 4,
+    "invariance_states": 256,
+    "invariance_walks": 16,
 }
 
 
@@ -95,7 +104,9 @@ def attention_table(profiles: dict[str, torch.Tensor], max_distance: int) -> str
     return "\n".join(lines)
 
 
-def _plot_attention(obstacles, agent, maps: dict[str, torch.Tensor], path: Path, examples: int = 4) -> None:
+def _plot_attention(
+    obstacles, agent, maps: dict[str, torch.Tensor], path: Path, examples: int = 4, what: str = "Obstacle"
+) -> None:
     kinds = list(maps)
     examples = min(examples, len(obstacles))
     fig, axes = plt.subplots(len(kinds), examples, figsize=(2.6 * examples, 2.7 * len(kinds)), squeeze=False)
@@ -113,7 +124,7 @@ def _plot_attention(obstacles, agent, maps: dict[str, torch.Tensor], path: Path,
             ax.set_yticks([])
             if col == 0:
                 ax.set_ylabel(NAMES[kind])
-    fig.suptitle("Obstacle attention (white = large change of the representation)")
+    fig.suptitle(f"{what} attention (white = large change of the representation)")
     _save(fig, path)
 
 
@@ -352,6 +363,10 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
         "latent_spread": _latent_spread(encoders, td["observation"], progress),
     }
 
+    # What the agent cannot affect: the invariance score and Fig. 3 for a distractor.
+    if int(env_kwargs.get("distractors", 0)) or float(env_kwargs.get("distractor_noise", 0.0)):
+        result["invariance"] = _invariance(encoders, env_kwargs, opts, run_dir, (obstacles, agent), progress)
+
     # Fig. 4: the corridor layout, for grids large enough to hold it.
     if size >= 8:
         result["corridor"] = _figure4(encoders, env_kwargs, opts, run_dir, progress)
@@ -380,6 +395,33 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
         result["yardstick_steps"] = history
     atomic_write_json(run_dir / "analysis.json", result)
     return result
+
+
+def _invariance(encoders: dict, env_kwargs: dict, opts: dict, run_dir: Path, world, progress: bool) -> dict:
+    """Each encoder's invariance score, the metric's own on the run's psi (a coupled-walk upper
+    bound, :func:`~torchrl_simmetric.analysis.invariance.metric_invariance`) and the distractor
+    attention maps (``distractor_attention.png``)."""
+    seed = int(opts["seed"])
+    states = invariance_states(env_kwargs, int(opts["invariance_states"]), seed=seed)
+    out = {kind: invariance_score(enc, states, seed=seed) for kind, enc in encoders.items()}
+    gamma, _ = run_metric(run_dir)
+    out["metric_on_psi"] = metric_invariance(
+        encoders["single_step"], states, gamma=gamma, walks=int(opts["invariance_walks"]), seed=seed
+    )
+    obstacles, agent = world
+    maps = {kind: distractor_attention(enc, obstacles, agent, autocast=False) for kind, enc in encoders.items()}
+    _plot_attention(obstacles, agent, maps, run_dir / "distractor_attention.png", what="Distractor")
+    max_distance = yardstick_max_distance(opts["max_distance"], obstacles.shape[-1])
+    out["distractor_attention_by_distance"] = {
+        kind: [None if math.isnan(v) else float(v) for v in attention_by_distance(m, agent, max_distance).tolist()]
+        for kind, m in maps.items()
+    }
+    if progress:
+        print("Invariance (latent change when only the distractors are redrawn / when the agent moves one cell):")
+        for kind in encoders:
+            print(f"  {NAMES.get(kind, kind):<20} {out[kind]['score']:.3f}")
+        print(f"  {'exact metric on psi':<20} {out['metric_on_psi']['score']:.3f} (coupled-walk upper bound)")
+    return out
 
 
 def _figure4(encoders: dict, env_kwargs: dict, opts: dict, run_dir: Path, progress: bool) -> dict:
@@ -451,7 +493,8 @@ def analyse_point_mass_run(run_dir: Path, encoders: dict, opts: dict, *, progres
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(
-        description="Obstacle attention, corridor t-SNE and the yardstick of phi's fidelity of a pretraining run."
+        description="Obstacle attention, corridor t-SNE, the yardstick of phi's fidelity and (with distractors) "
+        "the invariance score of a pretraining run."
     )
     parser.add_argument("run_dir", help="out_dir of recipes/pretrain.py")
     parser.add_argument("--num-states", type=int, default=DEFAULTS["num_states"])
@@ -471,6 +514,18 @@ def main(argv=None) -> None:
         default=DEFAULTS["exact_cells_per_distance"],
         help="yardstick: cells per L1 distance and state",
     )
+    parser.add_argument(
+        "--invariance-states",
+        type=int,
+        default=DEFAULTS["invariance_states"],
+        help="an env with distractors: states of the invariance score",
+    )
+    parser.add_argument(
+        "--invariance-walks",
+        type=int,
+        default=DEFAULTS["invariance_walks"],
+        help="coupled walks per state of the exact metric's invariance on psi",
+    )
     args = parser.parse_args(argv)
     analyse_run(
         args.run_dir,
@@ -479,6 +534,8 @@ def main(argv=None) -> None:
             "tsne_states": args.tsne_states,
             "exact_states": args.exact_states,
             "exact_cells_per_distance": args.cells_per_distance,
+            "invariance_states": args.invariance_states,
+            "invariance_walks": args.invariance_walks,
         },
         device=args.device,
     )
