@@ -58,6 +58,9 @@ multi_step:                 # phi + forward model P, eqs. 2-4 and Algorithm 1
   partner_loss: null        # the pair terms' error (null: distance_loss): mse | smooth_l1 | relative | log
   relative_floor: 1e-3      # distance_loss=relative|log: floor e, in units of the mean target
   base_scale: batch_mean    # C divided by its batch mean; deviation: paper none (preset=paper); docs/fidelity.md
+autoencoder:                # the reconstruction baseline (pixel MSE), a third encoder (paper: none); docs/distractors.md
+  steps: 0                  # 0: none
+  lr: 1e-3
 autocast: auto              # auto: bf16 where the device runs it natively, else fp32 | bf16 | none; docs/benchmarks.md
 log_every: 50               # steps between log lines (0: at the end of a stage only)
 checkpoint_every: 250       # steps between checkpoints (0: at the end of a stage only)

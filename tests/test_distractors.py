@@ -212,6 +212,7 @@ def test_pretraining_on_distractors_reports_the_invariance_of_every_encoder(tmp_
         "num_envs=32",
         "single_step.steps=20",
         "multi_step.steps=10",
+        "autoencoder.steps=10",
         "batch_size=16",
         "encoder.latent_dim=16",
         "encoder.hidden_channels=[8,8,8,8,8]",
@@ -228,7 +229,80 @@ def test_pretraining_on_distractors_reports_the_invariance_of_every_encoder(tmp_
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     invariance = json.loads((out / "summary.json").read_text())["analysis"]["invariance"]
-    for kind in ("single_step", "multi_step", "metric_on_psi"):
+    for kind in ("single_step", "multi_step", "autoencoder", "metric_on_psi"):
         assert invariance[kind]["score"] >= 0, kind
     assert len(invariance["distractor_attention_by_distance"]["multi_step"]) == 9
     assert (out / "distractor_attention.png").exists()
+    from torchrl_simmetric.modules.io import load_encoder
+
+    assert load_encoder(out, "autoencoder").observation_shape == (4, 8, 8)
+    dqn = tmp_path / "dqn"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(root / "recipes" / "dqn_her.py"),
+            *[f"env.{k}={v}" for k, v in SMALL.items()],
+            "env.distractors=2",
+            "init=autoencoder",
+            f"encoder_path={out}",
+            f"out_dir={dqn}",
+            "total_steps=40",
+            "warmup_steps=16",
+            "eval.every=40",
+            "eval.episodes=2",
+            "progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=root,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads((dqn / "summary.json").read_text())["init"] == "autoencoder"
+
+
+def test_the_reconstruction_loss_trains_an_autoencoder_below_the_mean_image():
+    from tensordict import TensorDict
+
+    from torchrl_simmetric.modules import PixelDecoder
+    from torchrl_simmetric.modules.io import build_encoder
+    from torchrl_simmetric.objectives import ReconstructionLoss
+
+    torch.manual_seed(0)
+    env = Nav2DEnv(**SMALL, distractors=2, batch_size=(64,), seed=0)
+    obs = env.reset()["observation"]
+    batch = TensorDict({"observation": obs}, [64])
+    arch = {"latent_dim": 16, "hidden_channels": [8] * 5, "kernel_sizes": [1, 1, 1, 3, 3, 3], "pool_after": [1] * 6}
+    encoder = build_encoder((4, 8, 8), arch)
+    loss = ReconstructionLoss(encoder, PixelDecoder(16, (4, 8, 8)))
+    optimizer = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    first = float(loss(batch)["loss_reconstruction"].detach())
+    for _ in range(300):
+        value = loss(batch)["loss_reconstruction"]
+        optimizer.zero_grad()
+        value.backward()
+        optimizer.step()
+    trained = float(loss(batch)["loss_reconstruction"].detach())
+    mean_image = float((obs - obs.mean(0, keepdim=True)).pow(2).mean())  # the best fixed output
+    assert trained < 0.5 * mean_image < first, (first, mean_image, trained)
+    # any batch dims; a decoder of the wrong shape is refused with the fix
+    assert loss(batch.reshape(8, 8))["loss_reconstruction"].shape == ()
+    with pytest.raises(ValueError, match=r"PixelDecoder\(latent_dim, shape\)"):
+        ReconstructionLoss(encoder, PixelDecoder(16, (3, 8, 8)))(batch)
+
+
+def test_reproduce_refuses_an_autoencoder_init_without_one(tmp_path):
+    from conftest import tiny_reproduce_settings
+
+    from torchrl_simmetric.reproduce import check_reproduce
+
+    with pytest.raises(ValueError, match=r"add autoencoder.steps=N to\s+pretrain_overrides"):
+        check_reproduce(tiny_reproduce_settings(tmp_path, inits=("autoencoder", "none")))
+    for steps in ("0", ""):
+        with pytest.raises(ValueError, match="needs the pretraining to train one"):
+            check_reproduce(
+                tiny_reproduce_settings(
+                    tmp_path, inits=("autoencoder",), pretrain_overrides=(f"autoencoder.steps={steps}",)
+                )
+            )
+    trained = ("autoencoder.steps=5",)
+    check_reproduce(tiny_reproduce_settings(tmp_path, inits=("autoencoder",), pretrain_overrides=trained))

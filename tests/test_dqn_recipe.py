@@ -93,7 +93,7 @@ def test_init_from_a_pretraining_run_and_frozen_encoder(tmp_path):
     "overrides, error, match",
     [
         (["init=multi_step"], ValueError, "init=multi_step needs encoder_path=RUN_DIR"),
-        (["init=both"], ValueError, "init must be none, single_step or multi_step"),
+        (["init=both"], ValueError, "init must be none, single_step, multi_step or autoencoder"),
         (["buffer.strategy=last"], ValueError, "unknown HER strategy 'last'"),
         (["latent_scale=big"], ValueError, "latent_scale must be one of none, unit, pretrained"),
         (["autocast=bfloat16"], ValueError, "autocast must be one of auto, bf16"),

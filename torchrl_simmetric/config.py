@@ -13,6 +13,7 @@ from torchrl_simmetric.data import CollectionSettings, collect_dataset
 from torchrl_simmetric.dqn import DQNRun, DQNSettings, run_dqn_her
 from torchrl_simmetric.folders import finished_summary, open_run_folder
 from torchrl_simmetric.pretrain import (
+    AutoencoderSettings,
     DataSettings,
     MultiStepSettings,
     PretrainSettings,
@@ -232,11 +233,17 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         relative_floor=_typed(ms, "relative_floor", float, "multi_step."),
         base_scale=ms.base_scale,
     )
+    ae = cfg.get("autoencoder") or {}  # a config without the group: none
+    autoencoder = AutoencoderSettings(
+        steps=_typed(ae, "steps", int, "autoencoder.") if "steps" in ae else AutoencoderSettings.steps,
+        lr=_typed(ae, "lr", float, "autoencoder.") if "lr" in ae else AutoencoderSettings.lr,
+    )
     return PretrainSettings(
         data=data,
         encoder=OmegaConf.to_container(cfg.encoder, resolve=True),
         single_step=single_step,
         multi_step=multi_step,
+        autoencoder=autoencoder,
         batch_size=_typed(cfg, "batch_size", int),
         side_by_side=bool(cfg.get("side_by_side", False)),
         autocast=cfg.autocast,

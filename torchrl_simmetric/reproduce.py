@@ -37,7 +37,7 @@ def _run(cmd: list[str], threads: int | None = None) -> None:
     subprocess.run(cmd, check=True, env=env)
 
 
-INITS = ("multi_step", "single_step", "none")
+INITS = ("multi_step", "single_step", "autoencoder", "none")
 
 
 def check_reproduce(settings: ReproduceSettings) -> None:
@@ -52,6 +52,15 @@ def check_reproduce(settings: ReproduceSettings) -> None:
         raise ValueError(f"seeds must be distinct non-negative integers, got {list(s.seeds)}: e.g. seeds=[0,1,2].")
     if s.n_jobs < 1:
         raise ValueError(f"n_jobs must be >= 1, got {s.n_jobs} (parallel DQN runs on this machine).")
+    trains_autoencoder = any(
+        o.startswith("autoencoder.steps=") and o.split("=", 1)[1].strip() not in ("0", "0.0", "")
+        for o in s.pretrain_overrides
+    )
+    if "autoencoder" in s.inits and not trains_autoencoder:
+        raise ValueError(
+            "inits=[..., autoencoder] needs the pretraining to train one: add autoencoder.steps=N to "
+            """pretrain_overrides, e.g. 'pretrain_overrides=["autoencoder.steps=2000"]'."""
+        )
 
 
 def run_reproduce(settings: ReproduceSettings) -> dict:

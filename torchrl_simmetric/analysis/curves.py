@@ -11,7 +11,12 @@ import numpy as np
 __all__ = ["LEGEND", "aggregate", "load_histories", "plot_figure2", "results_table", "summarise"]
 
 #: The paper's legend names (Fig. 2).
-LEGEND = {"multi_step": "Multi-step", "single_step": "Single-step", "none": "No pretraining"}
+LEGEND = {
+    "multi_step": "Multi-step",
+    "single_step": "Single-step",
+    "autoencoder": "Autoencoder",
+    "none": "No pretraining",
+}
 
 
 def load_histories(sweep_dir: str | Path) -> dict[str, list[list[dict]]]:

@@ -66,7 +66,7 @@ __all__ = [
     "yardstick_table",
 ]
 
-NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)"}
+NAMES = {"single_step": "single-step (psi)", "multi_step": "multi-step (phi)", "autoencoder": "autoencoder"}
 DEFAULTS = {
     "num_states": 64,
     "tsne_states": 600,
@@ -330,7 +330,11 @@ def analyse_run(run_dir, options: Mapping | None = None, *, device="cpu", progre
 
     run_dir = Path(run_dir)
     opts = analysis_options(options)
-    encoders = {kind: load_encoder(run_dir, kind, device=device) for kind in ENCODER_KINDS}
+    encoders = {  # psi and phi; the autoencoder where the run trained one
+        kind: load_encoder(run_dir, kind, device=device)
+        for kind in ENCODER_KINDS
+        if kind != "autoencoder" or (run_dir / "autoencoder_encoder.pt").exists()
+    }
     exact_states = int(opts["exact_states"])
     if encoders["multi_step"].env["name"] == "point_mass":  # the yardstick needs a tabular MDP: none here
         return analyse_point_mass_run(run_dir, encoders, opts, progress=progress)

@@ -51,7 +51,7 @@ class DQNRun:
 
 def _check(run: DQNRun) -> None:
     if run.init not in ("none", *ENCODER_KINDS):
-        raise ValueError(f"init must be none, single_step or multi_step, got {run.init!r}.")
+        raise ValueError(f"init must be none, single_step, multi_step or autoencoder, got {run.init!r}.")
     if run.init != "none" and not run.encoder_path:
         raise ValueError(
             f"init={run.init} needs encoder_path=RUN_DIR, the out_dir of a `python recipes/pretrain.py` run."

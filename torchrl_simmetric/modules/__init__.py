@@ -1,7 +1,7 @@
 """Networks: the CoordConv encoder and the heads trained on its latents."""
 
 from torchrl_simmetric.modules.encoder import CoordConvEncoder, coordinate_channels
-from torchrl_simmetric.modules.heads import ForwardModel, GaussianForwardModel, InverseDynamicsHead, mlp
+from torchrl_simmetric.modules.heads import ForwardModel, GaussianForwardModel, InverseDynamicsHead, PixelDecoder, mlp
 from torchrl_simmetric.modules.mlp_encoder import MLPEncoder
 
 __all__ = [
@@ -10,6 +10,7 @@ __all__ = [
     "GaussianForwardModel",
     "InverseDynamicsHead",
     "MLPEncoder",
+    "PixelDecoder",
     "coordinate_channels",
     "mlp",
 ]

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["HEAD_INPUTS", "mlp", "InverseDynamicsHead", "ForwardModel", "GaussianForwardModel"]
+__all__ = ["HEAD_INPUTS", "mlp", "InverseDynamicsHead", "ForwardModel", "GaussianForwardModel", "PixelDecoder"]
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int = 256) -> nn.Sequential:
@@ -106,3 +107,22 @@ class GaussianForwardModel(nn.Module):
         one_hot = F.one_hot(action.long(), self.num_actions).to(z.dtype)
         mean, raw_std = self.net(torch.cat((z, one_hot), -1)).chunk(2, -1)
         return mean, F.softplus(raw_std) + self.min_std
+
+
+class PixelDecoder(nn.Module):
+    """``z [B, D] -> observation [B, *observation_shape]``: the decoder of the reconstruction
+    baseline (an MLP with one hidden layer, like the other heads; a 10 x 10 Nav2D image with 4
+    channels is 400 numbers).
+
+    Examples:
+        >>> PixelDecoder(8, (4, 10, 10))(torch.zeros(2, 8)).shape
+        torch.Size([2, 4, 10, 10])
+    """
+
+    def __init__(self, latent_dim: int, observation_shape, hidden: int = 256):
+        super().__init__()
+        self.observation_shape = tuple(int(d) for d in observation_shape)
+        self.net = mlp(latent_dim, math.prod(self.observation_shape), hidden)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.net(z).view(*z.shape[:-1], *self.observation_shape)

@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 #: The two encoders a pretraining run trains: psi (inverse dynamics) and phi (the metric).
-ENCODER_KINDS = ("single_step", "multi_step")
+ENCODER_KINDS = ("single_step", "multi_step", "autoencoder")
 #: Encoder files: version 2 carries a content hash (:func:`~torchrl_simmetric.utils.save_checked`);
 #: version 1 files (0.1.x, no hash) are still read.
 ENCODER_FORMAT = "torchrl_simmetric.encoder/2"
@@ -65,7 +65,8 @@ def load_encoder(run_dir: str | os.PathLike, kind: str = "multi_step", *, device
 
     Args:
         run_dir: the ``out_dir`` of ``recipes/pretrain.py`` (or an encoder file itself).
-        kind: ``"single_step"`` (psi) or ``"multi_step"`` (phi).
+        kind: ``"single_step"`` (psi), ``"multi_step"`` (phi) or ``"autoencoder"`` (the
+            reconstruction baseline, in runs with ``autoencoder.steps`` > 0).
 
     Returns:
         an ``nn.Module`` mapping ``observation [B, 3, H, W]`` to latents ``[B, D]``; its
@@ -79,7 +80,8 @@ def load_encoder(run_dir: str | os.PathLike, kind: str = "multi_step", *, device
     if not path.exists():
         raise FileNotFoundError(
             f"no {kind} encoder at {path}: pass the out_dir of a finished `python "
-            "recipes/pretrain.py` run (it writes single_step_encoder.pt and multi_step_encoder.pt)."
+            "recipes/pretrain.py` run (it writes single_step_encoder.pt and multi_step_encoder.pt, and "
+            "autoencoder_encoder.pt with autoencoder.steps=N)."
         )
     blob, _ = load_checked(path, formats=(ENCODER_FORMAT,), recreate=_RECREATE)
     if not isinstance(blob, dict) or blob.get("format") not in (ENCODER_FORMAT, _ENCODER_FORMAT_V1):

@@ -34,6 +34,7 @@ from torchrl_simmetric.objectives.estimators import (
     TargetEstimator,
 )
 from torchrl_simmetric.objectives.inverse_dynamics import InverseDynamicsLoss
+from torchrl_simmetric.objectives.reconstruction import ReconstructionLoss
 from torchrl_simmetric.objectives.recursive_metric import TARGETS, RecursiveMetricLoss, reduce_actions
 from torchrl_simmetric.objectives.soft_update import FusedSoftUpdate
 
@@ -43,6 +44,7 @@ __all__ = [
     "FusedSoftUpdate",
     "InverseDynamicsLoss",
     "LatentModelTargets",
+    "ReconstructionLoss",
     "RecursiveMetricLoss",
     "SameActionTargets",
     "SuccessorTargets",

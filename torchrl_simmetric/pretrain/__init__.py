@@ -3,7 +3,7 @@ appendix A.2), and loading the trained encoders back.
 
 | module | holds |
 |---|---|
-| ``settings`` | :class:`PretrainSettings` and its groups: data, single step, multi step |
+| ``settings`` | :class:`PretrainSettings` and its groups: data, single step, multi step, autoencoder |
 | ``stages`` | the two :class:`~torchrl_simmetric.pretrain.loop.Stage` builders, :func:`check_multi_step` |
 | ``loop`` | :func:`~torchrl_simmetric.pretrain.loop.train_stage`: the resumable loop both stages run (Algorithm 1) |
 | ``init`` | how phi starts (``multi_step.init``): :func:`init_from_base`, :func:`scale_to_mean_distance` |
@@ -15,6 +15,7 @@ from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_t
 from torchrl_simmetric.pretrain.run import run_pretraining
 from torchrl_simmetric.pretrain.settings import (
     PHI_INITS,
+    AutoencoderSettings,
     DataSettings,
     MultiStepSettings,
     PretrainSettings,
@@ -26,6 +27,7 @@ __all__ = [
     "ENCODER_KINDS",
     "PHI_INITS",
     "SMALL_START",
+    "AutoencoderSettings",
     "DataSettings",
     "MultiStepSettings",
     "PretrainSettings",

@@ -25,6 +25,7 @@ from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_t
 from torchrl_simmetric.pretrain.loop import Stage, train_stage
 from torchrl_simmetric.pretrain.settings import PretrainSettings
 from torchrl_simmetric.pretrain.stages import (
+    autoencoder_stage,
     check_multi_step,
     multi_step_data,
     multi_step_stage,
@@ -231,6 +232,15 @@ def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks
     return record
 
 
+def _autoencoder(settings: PretrainSettings, run: _Run) -> dict:
+    """The reconstruction baseline (``autoencoder.steps`` > 0): a third encoder of the same
+    architecture trained on pixel MSE, saved as ``autoencoder_encoder.pt``; returns its summary."""
+    encoder = build_encoder(run.observation_shape, settings.encoder).to(run.device)
+    record = run.train(autoencoder_stage(settings.autoencoder, encoder, run.rb.sample))
+    save_encoder(encoder, run.dir / "autoencoder_encoder.pt", kind="autoencoder", env=run.env)
+    return record
+
+
 def _side_by_side(settings: PretrainSettings, run: _Run) -> tuple[dict, dict]:
     """``side_by_side=true``: psi and phi trained together (the released code), both saved;
     returns psi's and phi's summaries (the stage's one record, each with its own terms)."""
@@ -311,7 +321,11 @@ def run_pretraining(
         # 4. Multi-step encoder phi: recursive metric on the frozen psi (eqs. 2-4, Algorithm 1).
         summary["multi_step"] = _multi_step(settings, psi, run, phi_hooks)
 
-    # 5. The summary.
+    # 5. The reconstruction baseline, when asked for (autoencoder.steps > 0).
+    if settings.autoencoder.steps:
+        summary["autoencoder"] = _autoencoder(settings, run)
+
+    # 6. The summary.
     summary["wall_s"] = round(time.perf_counter() - started, 1)
     summary["config"] = settings.config
     if write_summary:

@@ -13,7 +13,14 @@ from torchrl_simmetric.data.dataset import CollectionSettings
 from torchrl_simmetric.modules.heads import HEAD_INPUTS
 from torchrl_simmetric.utils import check_int
 
-__all__ = ["PHI_INITS", "DataSettings", "MultiStepSettings", "PretrainSettings", "SingleStepSettings"]
+__all__ = [
+    "PHI_INITS",
+    "AutoencoderSettings",
+    "DataSettings",
+    "MultiStepSettings",
+    "PretrainSettings",
+    "SingleStepSettings",
+]
 
 #: multi_step.init: how phi starts (see configs/pretrain.yaml).
 PHI_INITS = ("fresh", "torch", "psi", "small")
@@ -134,6 +141,27 @@ class MultiStepSettings:
 
 
 @dataclass(kw_only=True)
+class AutoencoderSettings:
+    """The reconstruction baseline: a third encoder of the same architecture, trained with
+    :class:`~torchrl_simmetric.objectives.ReconstructionLoss` (pixel MSE through a
+    :class:`~torchrl_simmetric.modules.PixelDecoder`) on the same data, after psi and phi.
+    ``steps=0`` (the default) trains none.
+
+    Examples:
+        >>> AutoencoderSettings().steps
+        0
+    """
+
+    steps: int = 0  # 0: no autoencoder (the paper has none)
+    lr: float = 1e-3
+
+    def __post_init__(self) -> None:
+        check_int("autoencoder.steps", self.steps, minimum=0)
+        if not float(self.lr) > 0:
+            raise ValueError(f"autoencoder.lr must be > 0, got {self.lr}.")
+
+
+@dataclass(kw_only=True)
 class PretrainSettings:
     """What :func:`~torchrl_simmetric.pretrain.run_pretraining` trains with (paper Sec. 4,
     appendix A.2): the data, the encoders' architecture, both stages, and the run's own
@@ -152,6 +180,7 @@ class PretrainSettings:
     encoder: Mapping  # the architecture of psi and phi (configs/encoder/<env>.yaml)
     single_step: SingleStepSettings = field(default_factory=SingleStepSettings)
     multi_step: MultiStepSettings = field(default_factory=MultiStepSettings)
+    autoencoder: AutoencoderSettings = field(default_factory=AutoencoderSettings)
     batch_size: int = 128  # paper: 128
     # paper: psi first, then phi on the frozen psi | True: both trained together for multi_step.steps,
     # C from the psi being trained (the released code)

@@ -9,13 +9,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from torchrl_simmetric.modules import ForwardModel, GaussianForwardModel, InverseDynamicsHead
-from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, RecursiveMetricLoss
+from torchrl_simmetric.modules import ForwardModel, GaussianForwardModel, InverseDynamicsHead, PixelDecoder
+from torchrl_simmetric.objectives import FusedSoftUpdate, InverseDynamicsLoss, ReconstructionLoss, RecursiveMetricLoss
 from torchrl_simmetric.pretrain.loop import Stage
-from torchrl_simmetric.pretrain.settings import MultiStepSettings, SingleStepSettings
+from torchrl_simmetric.pretrain.settings import AutoencoderSettings, MultiStepSettings, SingleStepSettings
 
 __all__ = [
     "SideBySideLoss",
+    "autoencoder_stage",
     "check_multi_step",
     "multi_step_data",
     "multi_step_stage",
@@ -37,6 +38,16 @@ def single_step_stage(settings: SingleStepSettings, psi: nn.Module, num_actions:
         threshold = float(settings.stop_accuracy)
         stop_when = lambda metrics: metrics.get("accuracy", 0.0) >= threshold  # noqa: E731
     return Stage("single_step", loss, optimizers, sample, int(settings.steps), stop_when=stop_when)
+
+
+def autoencoder_stage(settings: AutoencoderSettings, encoder: nn.Module, sample) -> Stage:
+    """The reconstruction baseline's stage: ``encoder`` and a :class:`PixelDecoder` trained on
+    pixel MSE (:class:`ReconstructionLoss`)."""
+    device = next(encoder.parameters()).device
+    decoder = PixelDecoder(encoder.latent_dim, encoder.observation_shape).to(device)
+    loss = ReconstructionLoss(encoder, decoder)
+    optimizers = {"adam": torch.optim.Adam(loss.parameters(), lr=float(settings.lr))}
+    return Stage("autoencoder", loss, optimizers, sample, int(settings.steps))
 
 
 def multi_step_data(settings: MultiStepSettings) -> dict[str, Any]:
