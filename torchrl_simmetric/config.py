@@ -77,7 +77,10 @@ def resolve_device(device: str | None) -> torch.device:
     """``"auto"`` -> CUDA if available else CPU; otherwise the named device, checked."""
     if device in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(device)
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device must be cpu, cuda, cuda:N or auto, got {device!r}.") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device={device} was requested but CUDA is not available: use device=cpu.")
     return dev
@@ -150,11 +153,11 @@ def dqn_settings_from_config(cfg: DictConfig) -> tuple[DQNSettings, DQNRun]:
         eps_init=_typed(cfg, "exploration.eps_init", float),
         eps_end=_typed(cfg, "exploration.eps_end", float),
         eps_steps=_typed(cfg, "exploration.eps_steps", int),
-        eps_schedule=str(cfg.exploration.get("schedule", "linear")),
+        eps_schedule=str(cfg.exploration.get("schedule", DQNSettings.eps_schedule)),
         capacity=_typed(cfg, "buffer.capacity", int),
         strategy=cfg.buffer.strategy,
         her_ratio=_typed(cfg, "buffer.her_ratio", float),
-        her_mode=str(cfg.buffer.get("her_mode", "sample")),
+        her_mode=str(cfg.buffer.get("her_mode", DQNSettings.her_mode)),
         warmup_steps=_typed(cfg, "warmup_steps", int),
         eval_every=_typed(cfg, "eval.every", int),
         eval_episodes=_typed(cfg, "eval.episodes", int),
