@@ -193,3 +193,15 @@ def test_folder_settings_are_compared_as_absolute_paths(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     run = open_run_folder(tmp_path / "r", "dqn_her", {"encoder_path": "outputs/pre", "gamma": 0.9}, resume=False)
     open_run_folder(run, "dqn_her", {"encoder_path": "./outputs/pre", "gamma": 0.9}, resume=True)
+
+
+def test_a_run_from_before_a_setting_existed_resumes_only_with_its_old_value(tmp_path):
+    from torchrl_simmetric.folders import check_resume
+
+    old = {"env": {"grid_size": 8, "num_obstacles": 3}, "seed": 0, "lr": 1e-4}  # made before env.distractors
+    run = tmp_path / "run"
+    open_run_folder(run, "dqn_her", old, resume=False)
+    check_resume(run, "dqn_her", run_settings({**old, "env": {**old["env"], "distractors": 0}}))
+    with pytest.raises(FolderError, match=r"env.distractors: 0 there, 2 now"):
+        check_resume(run, "dqn_her", run_settings({**old, "env": {**old["env"], "distractors": 2}}))
+    check_resume(run, "dqn_her", run_settings({**old, "some_later_key": 5}))  # unknown additions: not compared

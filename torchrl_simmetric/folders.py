@@ -189,6 +189,14 @@ EXTENDING = (
 
 #: Settings that name a folder: compared as absolute paths (``outputs/r`` and ``./outputs/r`` agree).
 PATH_SETTINGS = ("dataset", "encoder_path", "single_step.from_run")
+#: Results-deciding settings added in a later version, with the value every run made before
+#: them had: a resume compares a run that does not record one with this value.
+ADDED_SETTINGS = {
+    "env.distractors": 0,
+    "env.distractor_noise": 0.0,
+    "autoencoder.steps": 0,
+    "autoencoder.lr": 1e-3,
+}
 
 
 def _flatten(config: Mapping, prefix: str = "") -> dict[str, Any]:
@@ -241,7 +249,8 @@ def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> No
     """Refuse to resume ``run_dir`` as a ``kind`` run with ``settings`` unless it holds a run of
     that kind whose recorded settings are the same (:data:`EXTENDING` ones aside), naming each
     key that differs with both values. Keys that only one side records (settings added in a
-    later version, whose defaults keep the earlier behaviour) are not compared."""
+    later version, whose defaults keep the earlier behaviour) are not compared, but those of
+    :data:`ADDED_SETTINGS`, which are compared with the value they stand for."""
     run_dir = Path(run_dir)
     recorded_kind, recorded = _recorded_settings(run_dir)
     if recorded_kind is None and run_dir.is_dir() and any(run_dir.iterdir()):
@@ -258,7 +267,9 @@ def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> No
     if recorded is None:
         return
     # A key only one side has is a setting added (or dropped) since the run was made: its default
-    # keeps the old behaviour, so only the keys both record are compared.
+    # keeps the old behaviour, so only the keys both record are compared, and a known added one
+    # (ADDED_SETTINGS) with the value runs had before it.
+    recorded = {**{k: v for k, v in ADDED_SETTINGS.items() if k in settings}, **recorded}
     keys = sorted(set(recorded) & set(settings))
     missing = object()
     differ = [k for k in keys if recorded.get(k, missing) != settings.get(k, missing)]
