@@ -70,8 +70,7 @@ analysis:
   num_states: 48            # states for the attention maps (each costs H*W encoder passes)
   tsne_states: 600          # corridor states for the t-SNE
   exact_states: 4           # Nav2D: the yardstick of phi's fidelity to the exact metric of eq. 2 (0: skip),
-  exact_cells_per_distance: 2  # in this many states, cells per L1 distance 1-8; ~15-40 s a state on
-                            # 20 x 20 and ~2-4 s on 10 x 10 (2-core CPU): it encodes H*W states per cell
+  exact_cells_per_distance: 2  # cells per L1 distance 1-8 in each of those states (each encodes H*W states)
   yardstick_every: 100      # Nav2D: the same yardstick every this many phi steps, against one exact solve
                             # (yardstick_steps.json / .png; 0: off); each costs a few hundred encodes
   invariance_states: 256    # env.distractors > 0: states of the invariance score (docs/distractors.md)

@@ -18,5 +18,5 @@ multi_step:
     obstacle: 0.0
     obstacle_near: 0.1      # deviation: paper none
     move: 0.1               # deviation: paper none
-  partner_rows: 32          # pair terms on 32 of the 128 samples (a step ~3x cheaper than all)
+  partner_rows: 32          # pair terms on 32 of the 128 samples (cheaper steps; docs/fidelity.md)
   partner_loss: log         # deviation: paper none (the all-pairs term keeps eq. 3's mse)

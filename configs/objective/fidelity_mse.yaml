@@ -8,8 +8,7 @@
 # Replaced as the default by configs/objective/fidelity.yaml (log pair error, pairs near the agent).
 #   python recipes/pretrain.py objective=fidelity_mse
 multi_step:
-  steps: 600                # deviation: 2,300 with objective=paper (a step costs ~2-2.6x: 600 take about
-                            # the time of 1,500 paper steps; paper: 500,000, preset=paper)
+  steps: 600                # deviation: paper 500,000 (preset=paper); docs/fidelity.md
   targets: successors       # deviation: paper latent_model
   lr: 1e-3                  # deviation: paper 1e-4
   tau: 0.05                 # deviation: paper 0.005
@@ -18,5 +17,5 @@ multi_step:
     obstacle: 10.0          # deviation: paper none
     obstacle_near: 0.0
     move: 10.0              # deviation: paper none
-  partner_rows: 32          # pair terms on 32 of the 128 samples (a step ~3x cheaper than all)
+  partner_rows: 32          # pair terms on 32 of the 128 samples (cheaper steps; docs/fidelity.md)
   partner_loss: null        # the pair terms' error: as distance_loss (mse)

@@ -1,9 +1,7 @@
 # @package _global_
-# A reduced problem for a 2-core CPU, with the released code's obstacle geometry: a 10 x 10 Nav2D with
-# four 2 x 2 obstacles (~14 % of cells blocked, ~8 % of episodes need a detour; the released 20 x 20
-# with fifteen: ~13 %, ~12 %), for every stage. Chosen by the no-pretraining curve: at 10,000 env steps
-# it still succeeds in under 80 % of training episodes. Each DQN run gets 10,000 env steps, so epsilon
-# anneals over its first 4,000 (the paper: 10,000 of >= 100,000). preset=cpu_1x1: the 1 x 1 obstacles.
+# A reduced problem for a 2-core CPU with the released code's obstacle geometry (10 x 10, four 2 x 2
+# obstacles) for every stage, and 10,000 DQN env steps a run; why these sizes: docs/envs.md.
+# preset=cpu_1x1: the 1 x 1 obstacles.
 env:
   grid_size: 10
   num_obstacles: 4
