@@ -39,7 +39,7 @@ buffer:
 warmup_steps: 256         # transitions stored before the first update (0: from the first one stored;
                           # the released code, with buffer.her_mode=stored, learns from the first transition)
 eval:
-  every: 5_000            # env steps between greedy evaluations
+  every: 5_000            # env steps between greedy evaluations and checkpoints (0: at the end only, no resume point)
   episodes: 50            # fixed, seeded evaluation episodes
 logger: csv               # csv | tensorboard | none
 resume: false             # true: continue the run in out_dir from its checkpoint.pt
