@@ -189,6 +189,23 @@ def test_invariance_score_is_zero_for_an_encoder_blind_to_the_distractors(noise)
     assert seen["score"] > 0 and seen["horizon"] == 25  # gamma 0.75: 0.75^25 < 1e-3
 
 
+def test_the_invariance_ratio_works_on_any_env_through_its_redraw_hook():
+    from torchrl_simmetric.analysis import invariance_ratio
+
+    env = Nav2DEnv(**SMALL, distractors=3, batch_size=(32,), seed=4)
+    td = env.reset()
+    obs = td["observation"]
+    td["action"] = env.expert_action(td)
+    moved = env.step(td)["next", "observation"].clone()
+    moved[:, 3] = obs[:, 3]  # the agent's step alone (the distractors walked too)
+    redrawn = env.redraw_distractors(obs, torch.Generator().manual_seed(0))
+    blind, reader = _Channels([0, 1, 2]), _Channels([3])
+    assert invariance_ratio(blind, obs, redrawn, moved)["distractor_change"] == 0.0
+    assert invariance_ratio(reader, obs, redrawn, moved)["distractor_change"] > 0.0
+    with pytest.raises(ValueError, match="must have one shape"):
+        invariance_ratio(blind, obs, redrawn[:3], moved)
+
+
 def test_the_invariance_score_needs_distractors():
     from torchrl_simmetric.analysis import invariance_states
 

@@ -21,11 +21,17 @@ from torchrl_simmetric.analysis.exact_metric import (
     yardstick_of,
     yardstick_reference,
 )
-from torchrl_simmetric.analysis.invariance import invariance_score, invariance_states, metric_invariance
+from torchrl_simmetric.analysis.invariance import (
+    invariance_ratio,
+    invariance_score,
+    invariance_states,
+    metric_invariance,
+)
 from torchrl_simmetric.analysis.point_mass import attention_by_motion, egocentric_attention, towards_share
 from torchrl_simmetric.analysis.probe import YardstickProbe, cached_reference, yardstick_hooks
 
 __all__ = [
+    "invariance_ratio",
     "invariance_score",
     "invariance_states",
     "metric_invariance",

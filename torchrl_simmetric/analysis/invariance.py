@@ -38,7 +38,7 @@ from torchrl_simmetric.envs.grid import (
 )
 from torchrl_simmetric.envs.nav2d import Nav2DEnv
 
-__all__ = ["invariance_score", "invariance_states", "metric_invariance"]
+__all__ = ["invariance_ratio", "invariance_score", "invariance_states", "metric_invariance"]
 
 
 def invariance_states(env_kwargs: dict, num_states: int = 256, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -83,8 +83,29 @@ def _render(obstacles, agent, distractors, noise_mask) -> torch.Tensor:
 
 
 @torch.no_grad()
+def invariance_ratio(
+    encoder: nn.Module, observations: torch.Tensor, redrawn: torch.Tensor, moved: torch.Tensor
+) -> dict[str, float]:
+    """The score on any env: ``observations`` ``[N, ...]``, the same states with only what the
+    agent cannot affect redrawn (``redrawn``, e.g. through the env's hook) and with the agent
+    moved one step (``moved``); ``{"score", "distractor_change", "move_change"}``."""
+    if not observations.shape == redrawn.shape == moved.shape:
+        raise ValueError(
+            f"observations, redrawn and moved must have one shape, got {tuple(observations.shape)}, "
+            f"{tuple(redrawn.shape)} and {tuple(moved.shape)}."
+        )
+    z = encode(encoder, torch.cat([observations, redrawn, moved]), autocast=False).double()
+    z, z_redrawn, z_moved = z.chunk(3)
+    distractor = float((z - z_redrawn).abs().sum(-1).mean())
+    move_change = float((z - z_moved).abs().sum(-1).mean())
+    score = distractor / move_change if move_change > 0 else math.nan
+    return {"score": score, "distractor_change": distractor, "move_change": move_change}
+
+
+@torch.no_grad()
 def invariance_score(encoder: nn.Module, states: dict[str, torch.Tensor], seed: int = 0) -> dict[str, float]:
-    """``{"score", "distractor_change", "move_change"}`` of ``encoder`` on :func:`invariance_states`."""
+    """``{"score", "distractor_change", "move_change"}`` of ``encoder`` on the Nav2D states of
+    :func:`invariance_states` (:func:`invariance_ratio` on their renders)."""
     gen = torch.Generator().manual_seed(seed)
     p = float(states["noise"])
     obstacles = states["obstacles"]
@@ -93,12 +114,7 @@ def invariance_score(encoder: nn.Module, states: dict[str, torch.Tensor], seed: 
     x = _render(obstacles, states["agent"], states["distractors"], now)
     x_redrawn = _render(obstacles, states["agent"], states["redrawn"], _noise(shape, p, gen))
     x_moved = _render(obstacles, states["moved"], states["distractors"], now)
-    z = encode(encoder, torch.cat([x, x_redrawn, x_moved]), autocast=False).double()
-    z, z_redrawn, z_moved = z.chunk(3)
-    distractor = float((z - z_redrawn).abs().sum(-1).mean())
-    moved = float((z - z_moved).abs().sum(-1).mean())
-    score = distractor / moved if moved > 0 else math.nan
-    return {"score": score, "distractor_change": distractor, "move_change": moved}
+    return invariance_ratio(encoder, x, x_redrawn, x_moved)
 
 
 @torch.no_grad()
