@@ -19,7 +19,8 @@ from torchrl_simmetric.analysis.curves import aggregate, load_histories, results
 
 DOCS = Path(__file__).resolve().parent
 TABLES = {
-    DOCS / "results" / "fig2_cpu" / "defaults" / "dqn": DOCS / "results" / "fig2_cpu" / "defaults" / "table.txt",
+    DOCS / "results" / "fig2_cpu" / variant / "dqn": DOCS / "results" / "fig2_cpu" / variant / "table.txt"
+    for variant in ("defaults", "psi1k")
 }
 LOCALITY = {DOCS / "results" / "psi_locality": DOCS / "results" / "psi_locality" / "table.txt"}
 INVARIANCE = {DOCS / "results" / "distractors": DOCS / "results" / "distractors" / "table.txt"}
@@ -82,7 +83,7 @@ def main(argv=None) -> int:
     parser.add_argument("--check", action="store_true")
     args = parser.parse_args(argv)
     stale = []
-    jobs = [(table, runs_dir, out) for runs_dir, out in TABLES.items()]
+    jobs = [(table, runs_dir, out) for runs_dir, out in TABLES.items() if runs_dir.exists()]
     jobs += [(locality_table, folder, out) for folder, out in LOCALITY.items()]
     jobs += [(invariance_table, folder, out) for folder, out in INVARIANCE.items() if folder.exists()]
     for make, source, out in jobs:
