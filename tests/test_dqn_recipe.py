@@ -132,6 +132,9 @@ def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
     assert eps == pytest.approx(0.9 - 0.7 * second["env_steps"] / 10_000, abs=1e-4)
     # The buffer's episodes came back and grew; the networks continued from the saved ones.
     final = load_checkpoint(out / "checkpoint.pt", restore_rng=False)
+    (out / "summary.json").unlink()  # as if killed after the last checkpoint: fewer steps cannot be resumed
+    with pytest.raises(ValueError, match=rf"has done {final['steps']} env steps, more than total_steps=60"):
+        run_dqn_her_from_config(config("total_steps=60", "resume=true", f"out_dir={out}"))
     n = len(saved["buffer"]["records"])
     assert len(final["buffer"]["records"]) > n
     assert (final["buffer"]["records"][:n] == saved["buffer"]["records"]).all()

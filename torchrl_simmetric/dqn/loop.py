@@ -202,6 +202,13 @@ def _learning_state(parts: DQNParts, progress: Progress, episodes: TrainingEpiso
 def _resume(parts: DQNParts, episodes: TrainingEpisodes, settings: DQNSettings, path: Path) -> Progress:
     """Load the checkpoint at ``path`` into ``parts`` and ``episodes`` (RNG included); its progress."""
     state = load_checkpoint(path)
+    batch = settings.num_envs * settings.steps_per_batch  # a run ends on the batch that passes total_steps
+    if int(state["steps"]) - batch >= settings.total_steps:
+        raise ValueError(
+            f"{path} holds a run that has done {int(state['steps'])} env steps, more than total_steps="
+            f"{settings.total_steps}: resume with total_steps >= {int(state['steps'])} (more steps extend a run; "
+            "fewer cannot undo them), or start a new run in another out_dir."
+        )
     parts.actor.load_state_dict(state["actor"])
     parts.loss.load_state_dict(state["loss"])
     parts.exploration.load_state_dict(state["exploration"])
