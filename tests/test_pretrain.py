@@ -122,6 +122,8 @@ def test_resume_continues_with_identical_state(tmp_path, dataset):
     psi_a = load_encoder(tmp_path / "a", "single_step").state_dict()
     psi_b = load_encoder(tmp_path / "b", "single_step").state_dict()
     assert all(torch.equal(psi_a[k], psi_b[k]) for k in psi_a)
+    with pytest.raises(ValueError, match="multi_step trained for 20 steps, more than the 15 asked"):
+        run_pretraining_from_config(config(*base, "multi_step.steps=15", f"out_dir={tmp_path / 'b'}", "resume=true"))
 
 
 def test_bad_input_is_refused_before_training(tmp_path, dataset):

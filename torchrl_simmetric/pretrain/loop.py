@@ -80,6 +80,12 @@ def _resume(stage: Stage, checkpoint_path: Path) -> tuple[int, dict[str, float],
             f"{checkpoint_path} is a checkpoint of stage {state.get('stage')!r}, not "
             f"{stage.name!r}: pass resume=false or another out_dir."
         )
+    if int(state["step"]) > stage.total_steps:
+        raise ValueError(
+            f"{checkpoint_path} holds {stage.name} trained for {int(state['step'])} steps, more than the "
+            f"{stage.total_steps} asked: resume with {stage.name}.steps >= {int(state['step'])} (more steps extend "
+            "a stage; fewer cannot undo them), or start a new run in another out_dir."
+        )
     stage.loss_module.load_state_dict(state["loss_module"])
     for key, opt in stage.optimizers.items():
         opt.load_state_dict(state["optimizers"][key])
