@@ -32,7 +32,7 @@ from torchrl_simmetric.envs.grid import (
     NUM_ACTIONS,
     bounce_step,
     move,
-    neighbour_cells,
+    moved_cells,
     random_directions,
     render_observation,
 )
@@ -56,15 +56,12 @@ def invariance_states(env_kwargs: dict, num_states: int = 256, seed: int = 0) ->
     gen = torch.Generator().manual_seed(seed + 1)
     obstacles = td["observation"][:, 0] > 0
     agent = td["achieved_goal"]
-    cells = neighbour_cells(obstacles, agent)
-    moves = (cells != agent.unsqueeze(1)).any(-1).float()
-    moves[moves.sum(-1) == 0] = 1.0
-    pick = torch.multinomial(moves, 1, generator=gen).squeeze(-1)
+    moved = moved_cells(obstacles, agent, gen)
     k, size = env.distractors, env.grid_size
     return {
         "obstacles": obstacles,
         "agent": agent,
-        "moved": cells[torch.arange(num_states), pick],
+        "moved": moved,
         "distractors": env.distractor_cells if k else torch.zeros(num_states, 0, 2, dtype=torch.int64),
         "redrawn": torch.randint(size, (num_states, k, 2), generator=gen),
         "noise": torch.tensor(env.distractor_noise),

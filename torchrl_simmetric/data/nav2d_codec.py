@@ -17,6 +17,7 @@ from torchrl_simmetric.envs.grid import (
     bounce_step,
     l1_distance_map,
     move,
+    moved_cells,
     neighbour_cells,
     render_observation,
 )
@@ -216,11 +217,7 @@ class Nav2DDecoder(Transform):
         """The partner states of ``kind``: (obstacles, agent)."""
         n, height, width = obstacles.shape
         if kind == "move":  # a random action that moves the agent (it stays where none does)
-            cells = neighbour_cells(obstacles, agent)
-            moves = (cells != agent.unsqueeze(1)).any(-1).float()
-            moves[moves.sum(-1) == 0] = 1.0
-            pick = torch.multinomial(moves, 1).squeeze(-1)
-            return obstacles, cells[torch.arange(n, device=agent.device), pick]
+            return obstacles, moved_cells(obstacles, agent)
         # "obstacle": one more obstacle on a uniformly random free cell (not the agent's or goal's)
         free = ~obstacles.reshape(n, -1)
         rows = torch.arange(n, device=agent.device)

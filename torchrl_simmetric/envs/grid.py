@@ -162,23 +162,36 @@ def random_directions(shape: tuple[int, int], generator: torch.Generator | None,
 
 
 def draw_distractors(
-    channel: torch.Tensor, cells: torch.Tensor | None, noise: float, generator: torch.Generator | None = None
+    obs: torch.Tensor, cells: torch.Tensor | None, noise: float, generator: torch.Generator | None = None
 ) -> None:
-    """Mark a distractor channel in place: ``channel`` float32 ``[N, H, W]`` (contiguous, all
-    -1 on entry) gets +1 at ``cells`` int ``[N, k, 2]`` and, for ``noise`` > 0, at each cell
-    independently with probability ``noise``. The noise is drawn sparsely and exactly: a
-    Poisson number of uniformly random cells at rate ``-log(1 - noise)`` per cell leaves each
-    cell off with probability ``1 - noise``, independently of the others."""
-    n, height, width = channel.shape
+    """Mark the distractor channel of observations in place: ``obs`` float32 ``[N, 4, H, W]``
+    (contiguous, channel 3 all -1 on entry) gets +1 in channel 3 at ``cells`` int ``[N, k, 2]``
+    and, for ``noise`` > 0, at each cell independently with probability ``noise``. The noise is
+    drawn sparsely and exactly: a Poisson number of uniformly random cells at rate
+    ``-log(1 - noise)`` per cell leaves each cell off with probability ``1 - noise``,
+    independently of the others."""
+    n, _, height, width = obs.shape
     plane = height * width
-    flat = channel.view(-1)
+    flat = obs.view(-1)
+    world = torch.arange(n, device=obs.device) * (4 * plane) + 3 * plane  # each world's channel 3
     if noise:
         rate = torch.tensor(-math.log1p(-float(noise)) * n * plane, dtype=torch.float64)
         hits = int(torch.poisson(rate, generator=generator))
-        flat.index_fill_(0, torch.randint(n * plane, (hits,), generator=generator, device=channel.device), 1.0)
+        where = torch.randint(n * plane, (hits,), generator=generator, device=obs.device)
+        flat.index_fill_(0, world.index_select(0, where // plane) + where % plane, 1.0)
     if cells is not None and cells.shape[1]:
-        base = torch.arange(n, device=channel.device).unsqueeze(1) * plane
-        flat.index_fill_(0, (cells[..., 0].long() * width + cells[..., 1].long() + base).reshape(-1), 1.0)
+        index = cells[..., 0].long() * width + cells[..., 1].long() + world.unsqueeze(1)
+        flat.index_fill_(0, index.reshape(-1), 1.0)
+
+
+def moved_cells(obstacles: torch.Tensor, cell: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """The agent one cell away: for each of ``cell`` ``[N, 2]``, the cell of a uniformly random
+    action among those that move it (the cell itself where none does); int64 ``[N, 2]``."""
+    cells = neighbour_cells(obstacles, cell)
+    moves = (cells != cell.unsqueeze(1)).any(-1).float()
+    moves[moves.sum(-1) == 0] = 1.0
+    pick = torch.multinomial(moves, 1, generator=generator).squeeze(-1)
+    return cells[torch.arange(len(cell), device=cell.device), pick]
 
 
 def neighbour_cells(obstacles: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
@@ -217,7 +230,5 @@ def render_observation(
         out[:, 2].scatter_(1, (goal[:, 0] * width + goal[:, 1]).long().unsqueeze(-1), ones)
     out = out.view(n, channels, height, width)
     if channels == 4:
-        channel = torch.full((n, height, width), -1.0, device=obstacles.device)
-        draw_distractors(channel, distractors, noise, generator)
-        out[:, 3] = channel
+        draw_distractors(out, distractors, noise, generator)
     return out

@@ -301,10 +301,8 @@ class Nav2DEnv(StatefulBatchedEnv):
         """The env's current worlds as a tensordict (plus ``entries``)."""
         obs = self._static_obs.clone()
         obs.view(-1).index_fill_(0, self._obs_index_of.index_select(0, self._pos) + self._obs_base, 1.0)
-        if self.num_channels == 4:
-            channel = torch.full_like(obs[:, 3], -1.0)
-            draw_distractors(channel, self._distractor_cells, self.distractor_noise, self._distractor_generator)
-            obs[:, 3] = channel
+        if self.num_channels == 4:  # the static planes' channel 3 is all -1
+            draw_distractors(obs, self._distractor_cells, self.distractor_noise, self._distractor_generator)
         self._last_observation = obs
         entries.update(
             observation=obs, achieved_goal=self._cell_of.index_select(0, self._pos), desired_goal=self._goal.clone()
@@ -375,9 +373,8 @@ class Nav2DEnv(StatefulBatchedEnv):
             raise ValueError(f"observation must be [..., 4, {size}, {size}], got {tuple(observation.shape)}.")
         flat = observation.reshape(-1, 4, size, size).clone()
         cells = torch.randint(size, (flat.shape[0], self.distractors, 2), generator=generator, device=flat.device)
-        channel = torch.full_like(flat[:, 3], -1.0)
-        draw_distractors(channel, cells, self.distractor_noise, generator)
-        flat[:, 3] = channel
+        flat[:, 3] = -1.0
+        draw_distractors(flat, cells, self.distractor_noise, generator)
         return flat.reshape(observation.shape)
 
     # ------------------------------------------------------------------ expert
