@@ -1,19 +1,24 @@
-"""The recipes' YAML and the settings dataclasses agree: every YAML key reaches a settings field,
-and the base YAML's values are the dataclasses' defaults (the groups and presets override them)."""
+"""One source for every setting: each recipe's defaults are the settings dataclasses' (the
+ConfigStore nodes of torchrl_simmetric/schema.py); its YAML and the presets and groups carry only
+overrides of keys those nodes have, and every key reaches a settings field."""
 
 import copy
 import dataclasses
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from torchrl_simmetric.config import dqn_settings_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import CollectionSettings
 from torchrl_simmetric.dqn import DQNRun, DQNSettings
-from torchrl_simmetric.pretrain import DataSettings, PretrainSettings
+from torchrl_simmetric.pretrain import DataSettings, PretrainSettings, SingleStepSettings
+from torchrl_simmetric.schema import SCHEMAS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,10 +28,18 @@ READ_ELSEWHERE = {
     "analysis": "recipes/pretrain.py (analyse_run)",
     "overwrite": "recipes/collect.py",
 }
-#: Where the recipe's value and the Python API's default differ on purpose (the reason).
+#: Where the recipe's value and the Python API's default differ on purpose (the reason): the
+#: settings' field, and the recipe YAML's key that overrides it.
 RECIPE_DEFAULTS = {
     ("dqn_her", "eval_every"): "the API evaluates every 1,000 steps for short runs; the recipe every 5,000",
     ("dqn_her", "autocast"): "the API runs fp32 unless asked (None); the recipe picks by the CPU (auto)",
+}
+#: The keys a recipe's own YAML may set: the overrides above, the env's data epsilon, the run folder.
+YAML_OVERRIDES = {
+    "collect": {"epsilon", "out_dir"},
+    "pretrain": {"epsilon", "out_dir"},
+    "dqn_her": {"eval.every", "autocast", "out_dir"},
+    "reproduce": {"out_dir"},
 }
 
 
@@ -121,3 +134,53 @@ def test_the_base_yaml_holds_the_dataclasses_defaults():
         if collect[key] != getattr(CollectionSettings(), key)
     ]
     assert not drift, "YAML values that differ from the settings' defaults (key, yaml, dataclass): " + repr(drift)
+
+
+def _yaml_leaves(path: Path) -> dict:
+    raw = yaml.safe_load(path.read_text()) or {}
+    return dict(_leaves({k: v for k, v in raw.items() if k not in ("defaults", "hydra")}))
+
+
+@pytest.mark.parametrize("recipe", sorted(SCHEMAS))
+def test_a_recipe_yaml_holds_no_second_copy_of_a_default(recipe):
+    schema = dict(_leaves(SCHEMAS[recipe]()))
+    mine = _yaml_leaves(ROOT / "configs" / f"{recipe}.yaml")
+    assert set(mine) == YAML_OVERRIDES[recipe], "a recipe YAML sets only its documented overrides"
+    for key, value in mine.items():
+        if key in schema:
+            assert value != schema[key], f"{recipe}.yaml repeats the default of {key} ({value!r}): drop the line"
+
+
+def _group_files():
+    for folder in ("preset", "objective"):
+        for path in sorted((ROOT / "configs" / folder).glob("*.yaml")):
+            yield pytest.param(path, id=f"{folder}/{path.stem}")
+
+
+@pytest.mark.parametrize("path", list(_group_files()))
+def test_every_preset_and_objective_key_has_a_field(path):
+    known = set()
+    for recipe, schema in SCHEMAS.items():
+        known |= {key for key, _ in _leaves(schema())}
+        known |= YAML_OVERRIDES[recipe]
+    for group in ("env", "encoder"):  # the groups' own files: their keys are the constructors'
+        for file in (ROOT / "configs" / group).glob("*.yaml"):
+            known |= {f"{group}.{key}" for key in _yaml_leaves(file)}
+    unknown = sorted(set(_yaml_leaves(path)) - known)
+    assert not unknown, f"{path.name} sets keys no recipe has (give each a field, or drop it): {unknown}"
+
+
+@pytest.mark.slow
+def test_cfg_job_prints_the_whole_composed_config():
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "pretrain.py"), "--cfg", "job", "preset=cpu"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    ).stdout
+    printed = dict(_leaves(yaml.safe_load(out)))
+    missing = [key for key, _ in _leaves(SCHEMAS["pretrain"]()) if key not in printed]
+    assert not missing, missing
+    assert printed["env.grid_size"] == 10  # the preset's
+    assert printed["single_step.lr"] == SingleStepSettings.lr  # the dataclass's

@@ -20,7 +20,10 @@ from torchrl_simmetric.pretrain import (
     SingleStepSettings,
     run_pretraining,
 )
+from torchrl_simmetric.schema import register_configs
 from torchrl_simmetric.utils import atomic_write_text
+
+register_configs()  # each recipe's defaults (<recipe>_schema), before any recipe composes
 
 __all__ = [
     "collect_from_config",
@@ -153,11 +156,11 @@ def dqn_settings_from_config(cfg: DictConfig) -> tuple[DQNSettings, DQNRun]:
         eps_init=_typed(cfg, "exploration.eps_init", float),
         eps_end=_typed(cfg, "exploration.eps_end", float),
         eps_steps=_typed(cfg, "exploration.eps_steps", int),
-        eps_schedule=str(cfg.exploration.get("schedule", DQNSettings.eps_schedule)),
+        eps_schedule=str(cfg.exploration.schedule),
         capacity=_typed(cfg, "buffer.capacity", int),
         strategy=cfg.buffer.strategy,
         her_ratio=_typed(cfg, "buffer.her_ratio", float),
-        her_mode=str(cfg.buffer.get("her_mode", DQNSettings.her_mode)),
+        her_mode=str(cfg.buffer.her_mode),
         warmup_steps=_typed(cfg, "warmup_steps", int),
         eval_every=_typed(cfg, "eval.every", int),
         eval_episodes=_typed(cfg, "eval.episodes", int),
@@ -212,8 +215,8 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         steps=_typed(ss, "steps", int, "single_step."),
         lr=_typed(ss, "lr", float, "single_step."),
         forward_coef=_typed(ss, "forward_coef", float, "single_step."),
-        head_inputs=str(ss.get("head_inputs", SingleStepSettings.head_inputs)),  # a config without the key: the default
-        stop_accuracy=ss.get("stop_accuracy"),
+        head_inputs=str(ss.head_inputs),
+        stop_accuracy=ss.stop_accuracy,
         from_run=ss.from_run,
     )
     multi_step = MultiStepSettings(
@@ -228,18 +231,17 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         targets=ms.targets,
         walk_steps=_typed(ms, "walk_steps", int, "multi_step."),
         walk_groups=_typed(ms, "walk_groups", int, "multi_step."),
-        init=ms.get("init", MultiStepSettings.init),
+        init=ms.init,
         reset_model_every=ms.reset_model_every,
         partners=dict(ms.partners or {}),
-        partner_rows=ms.get("partner_rows"),
-        partner_loss=ms.get("partner_loss"),
+        partner_rows=ms.partner_rows,
+        partner_loss=ms.partner_loss,
         relative_floor=_typed(ms, "relative_floor", float, "multi_step."),
         base_scale=ms.base_scale,
     )
-    ae = cfg.get("autoencoder") or {}  # a config without the group: none
     autoencoder = AutoencoderSettings(
-        steps=_typed(ae, "steps", int, "autoencoder.") if "steps" in ae else AutoencoderSettings.steps,
-        lr=_typed(ae, "lr", float, "autoencoder.") if "lr" in ae else AutoencoderSettings.lr,
+        steps=_typed(cfg.autoencoder, "steps", int, "autoencoder."),
+        lr=_typed(cfg.autoencoder, "lr", float, "autoencoder."),
     )
     return PretrainSettings(
         data=data,
@@ -248,7 +250,7 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         multi_step=multi_step,
         autoencoder=autoencoder,
         batch_size=_typed(cfg, "batch_size", int),
-        side_by_side=bool(cfg.get("side_by_side", False)),
+        side_by_side=bool(cfg.side_by_side),
         autocast=cfg.autocast,
         log_every=_typed(cfg, "log_every", int),
         checkpoint_every=_typed(cfg, "checkpoint_every", int),

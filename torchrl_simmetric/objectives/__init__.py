@@ -21,7 +21,7 @@ eq. 5 (L_mu, inverse dyn.)    ``InverseDynamicsLoss`` with ``modules.InverseDyna
 Algorithm 1                   ``pretrain.loop.train_stage`` running ``pretrain.multi_step_stage``
                               (steps numbered in ``train_stage``'s docstring)
 target theta_bar, tau         ``FusedSoftUpdate`` (TorchRL ``SoftUpdate`` semantics), ``multi_step.tau``
-app. A.2 settings             ``configs/pretrain.yaml`` (``# paper:`` comments): gamma 0.75, batch 128,
+app. A.2 settings             ``pretrain.PretrainSettings`` (``# paper:`` comments): gamma 0.75, batch 128,
                               lr 1e-4 (phi) / 2e-4 (psi), tau 0.005, 500k steps (``preset=paper``)
 ============================  ==========================================================================
 """

@@ -22,7 +22,7 @@ __all__ = [
     "SingleStepSettings",
 ]
 
-#: multi_step.init: how phi starts (see configs/pretrain.yaml).
+#: multi_step.init: how phi starts (see MultiStepSettings.init).
 PHI_INITS = ("fresh", "torch", "psi", "small")
 
 
@@ -189,8 +189,8 @@ class PretrainSettings:
     # amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16 is slower than fp32);
     # bf16 | none force it
     autocast: str | None = "auto"
-    log_every: int = 50
-    checkpoint_every: int = 250
+    log_every: int = 50  # steps between log lines (0: at the end of a stage only)
+    checkpoint_every: int = 250  # steps between checkpoints (0: at the end of a stage only)
     logger: str | None = "csv"  # csv | tensorboard | none
     seed: int = 0
     device: str | torch.device = "cpu"
