@@ -184,3 +184,31 @@ def test_cfg_job_prints_the_whole_composed_config():
     assert not missing, missing
     assert printed["env.grid_size"] == 10  # the preset's
     assert printed["single_step.lr"] == SingleStepSettings.lr  # the dataclass's
+
+
+def _constructor_defaults(cls) -> dict:
+    import inspect
+
+    return {
+        name: list(p.default) if isinstance(p.default, tuple) else p.default
+        for name, p in inspect.signature(cls.__init__).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
+
+
+def test_the_env_groups_and_the_nav2d_encoder_hold_their_constructors_defaults():
+    """configs/env/<env>.yaml lists the env's arguments (and encoder/nav2d.yaml the encoder's, whose
+    defaults are Nav2D's): each value must be the constructor's own default, so that the Python API
+    and the recipes build the same env (the point mass's encoder group is its own architecture)."""
+    from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv
+    from torchrl_simmetric.modules.encoder import CoordConvEncoder
+
+    groups = {"env/nav2d": Nav2DEnv, "env/point_mass": EgocentricPointMassEnv, "encoder/nav2d": CoordConvEncoder}
+    own = {"name", "dataset_epsilon", "data_init"}  # not constructor arguments (read by the recipes)
+    drift = []
+    for group, cls in groups.items():
+        defaults = _constructor_defaults(cls)
+        for key, value in _yaml_leaves(ROOT / "configs" / f"{group}.yaml").items():
+            if key not in own and defaults.get(key, "<no such argument>") != value:
+                drift.append((group, key, value, defaults.get(key, "<no such argument>")))
+    assert not drift, "group values that differ from the constructor's default (group, key, yaml, code): " + repr(drift)
