@@ -109,6 +109,10 @@ PRETRAIN_CASES = [
     (lambda: _pretrain(log_every=-1), "log_every must be an integer >= 0"),
     (lambda: _pretrain(checkpoint_every=-2), "checkpoint_every must be an integer >= 0"),
     (lambda: _pretrain(seed=-3), "seed must be an integer >= 0"),
+    (
+        lambda: _pretrain(side_by_side=True, multi_step=MultiStepSettings(init="psi")),
+        "multi_step.init=psi would copy an untrained psi",
+    ),
     (lambda: SingleStepSettings(steps=0), "single_step.steps must be >= 1"),
     (lambda: SingleStepSettings(lr=0.0), "single_step.steps must be >= 1 and single_step.lr > 0"),
     (lambda: SingleStepSettings(head_inputs="sum"), "single_step.head_inputs must be one of"),

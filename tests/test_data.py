@@ -270,6 +270,23 @@ def test_a_failed_overwrite_leaves_the_old_dataset_intact(tmp_path, monkeypatch)
     load_dataset(out)
 
 
+def test_a_replacement_killed_between_its_renames_is_finished_by_the_next_collection(tmp_path):
+    out = tmp_path / "ds"
+    collect_dataset(out, TINY, seed=0, progress=False)
+    before = _snapshot(out)
+    # killed after the old folder was moved aside and before the new one was moved in:
+    out.rename(tmp_path / ".ds.replaced-12345")
+    with pytest.raises(FileExistsError, match="already exists: pass overwrite=True"):
+        collect_dataset(out, TINY, seed=1, progress=False)  # the old dataset is back, so it is refused
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    # killed after the new folder was moved in, before the old one was deleted: the old copy goes
+    shutil.copytree(out, tmp_path / ".ds.replaced-12346")
+    collect_dataset(out, TINY, seed=1, overwrite=True, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    assert _snapshot(out)["transitions/action.memmap"] != before["transitions/action.memmap"]
+
+
 def test_a_dataset_without_a_marker_from_an_older_version_may_still_be_replaced(tmp_path):
     out = tmp_path / "ds"
     collect_dataset(out, TINY, progress=False)

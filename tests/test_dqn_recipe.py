@@ -132,7 +132,16 @@ def test_resume_continues_a_run_from_its_checkpoint(tmp_path):
     assert eps == pytest.approx(0.9 - 0.7 * second["env_steps"] / 10_000, abs=1e-4)
     # The buffer's episodes came back and grew; the networks continued from the saved ones.
     final = load_checkpoint(out / "checkpoint.pt", restore_rng=False)
-    (out / "summary.json").unlink()  # as if killed after the last checkpoint: fewer steps cannot be resumed
+    # Fewer steps than the checkpoint holds: refused from the folder's marker before anything is
+    # written (the finished run keeps its summary and config) ...
+    before = {name: (out / name).read_bytes() for name in ("summary.json", "config.yaml")}
+    with pytest.raises(FileExistsError, match=r"has done total_steps=120: resume with total_steps >= 120"):
+        run_dqn_her_from_config(config("total_steps=60", "resume=true", f"out_dir={out}"))
+    assert before == {name: (out / name).read_bytes() for name in before}
+    # ... and by the loop itself when the folder's marker does not say (a run from before markers recorded it)
+    (out / "summary.json").unlink()
+    marker = json.loads((out / ".torchrl_simmetric.json").read_text())
+    (out / ".torchrl_simmetric.json").write_text(json.dumps({k: v for k, v in marker.items() if k != "done"}))
     with pytest.raises(ValueError, match=rf"has done {final['steps']} env steps, more than total_steps=60"):
         run_dqn_her_from_config(config("total_steps=60", "resume=true", f"out_dir={out}"))
     n = len(saved["buffer"]["records"])

@@ -122,8 +122,12 @@ def test_resume_continues_with_identical_state(tmp_path, dataset):
     psi_a = load_encoder(tmp_path / "a", "single_step").state_dict()
     psi_b = load_encoder(tmp_path / "b", "single_step").state_dict()
     assert all(torch.equal(psi_a[k], psi_b[k]) for k in psi_a)
-    with pytest.raises(ValueError, match="multi_step trained for 20 steps, more than the 15 asked"):
+    # Fewer steps than the checkpoints hold: refused from the folder's marker, before anything is written
+    # (the finished run keeps its summary and config).
+    before = {name: (tmp_path / "b" / name).read_bytes() for name in ("summary.json", "config.yaml")}
+    with pytest.raises(FileExistsError, match=r"has done multi_step.steps=20: resume with multi_step.steps >= 20"):
         run_pretraining_from_config(config(*base, "multi_step.steps=15", f"out_dir={tmp_path / 'b'}", "resume=true"))
+    assert before == {name: (tmp_path / "b" / name).read_bytes() for name in before}
 
 
 def test_bad_input_is_refused_before_training(tmp_path, dataset):
@@ -411,6 +415,15 @@ def test_side_by_side_trains_psi_and_phi_together_and_resumes_exactly(tmp_path, 
     trained = load_encoder(tmp_path / "a", "single_step").state_dict()
     once = load_encoder(tmp_path / "c", "single_step").state_dict()
     assert any(not torch.equal(trained[k], once[k]) for k in trained)  # psi moved on during the stage
+
+
+def test_side_by_side_applies_data_init_to_psi_and_records_its_steps(tmp_path, dataset):
+    base = [f"dataset={dataset}", "side_by_side=true", "analysis.enabled=false", "encoder.data_init=true"]
+    out = tmp_path / "s"
+    summary = run_pretraining_from_config(config(*base, "multi_step.steps=2", f"out_dir={out}"))
+    assert summary["single_step"]["data_init"]["redrawn"] >= 0  # the fresh psi was measured on its data
+    with pytest.raises(FileExistsError, match=r"has done multi_step.steps=2: resume with multi_step.steps >= 2"):
+        run_pretraining_from_config(config(*base, "multi_step.steps=1", f"out_dir={out}", "resume=true"))
 
 
 def test_side_by_side_terms_reach_only_their_own_networks(dataset):

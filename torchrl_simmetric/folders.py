@@ -39,11 +39,14 @@ __all__ = [
     "EXTENDING",
     "MARKER_FILE",
     "FolderError",
+    "check_progress",
     "check_replaceable",
     "check_resume",
     "finished_summary",
     "open_run_folder",
     "read_marker",
+    "record_progress",
+    "recover_replaced",
     "replace_folder",
     "run_settings",
     "settings_hash",
@@ -90,6 +93,17 @@ def read_marker(folder: str | os.PathLike) -> dict[str, Any] | None:
     return None
 
 
+def record_progress(run_dir: str | os.PathLike, key: str, value: int) -> None:
+    """Record in ``run_dir``'s run marker that the run has checkpointed ``value`` of its setting
+    ``key`` (e.g. ``total_steps``: 5000 env steps done): a resume that asks for less is then
+    refused before anything is written (:func:`check_resume`). Nothing happens in a folder that
+    holds no run marker (a loop run outside a recipe)."""
+    marker = read_marker(run_dir)
+    if marker is None or "settings" not in marker:
+        return
+    atomic_write_json(Path(run_dir) / MARKER_FILE, {**marker, "done": {**marker.get("done", {}), key: int(value)}})
+
+
 def _is_cwd_or_ancestor(path: Path) -> bool:
     cwd = Path.cwd().resolve()
     return cwd == path or path in cwd.parents
@@ -114,6 +128,7 @@ def check_replaceable(path: str | os.PathLike, kind: str, expected: set[str] | N
             f"out_dir={given} is the working directory or one of its ancestors ({resolved}): replacing it would "
             f"delete everything in it. Write to a folder of its own, e.g. out_dir=outputs/{kind}s/<name>."
         )
+    recover_replaced(resolved)
     if not resolved.exists():
         return resolved
     if not resolved.is_dir():
@@ -142,16 +157,38 @@ def check_replaceable(path: str | os.PathLike, kind: str, expected: set[str] | N
     return resolved
 
 
+def _aside(dest: Path) -> str:
+    """The name :func:`replace_folder` gives the old folder while it swaps the new one in."""
+    return f".{dest.name}.replaced-"
+
+
+def recover_replaced(dest: str | os.PathLike) -> None:
+    """Finish a :func:`replace_folder` that a crash cut short: if ``dest`` is missing but its old
+    copy is still aside (killed between the two renames), the old copy is put back; old copies
+    beside a complete ``dest`` (killed before the old one was deleted) are deleted."""
+    dest = Path(dest)
+    if not dest.parent.is_dir():
+        return
+    asides = sorted(dest.parent.glob(_aside(dest) + "*"), key=lambda p: p.stat().st_mtime)
+    if asides and not dest.exists():
+        restored = asides.pop()  # the newest: the folder that was there last
+        os.replace(restored, dest)
+        print(f"{dest}: put back the folder an interrupted replacement had moved aside ({restored.name})", flush=True)
+    for stale in asides:
+        shutil.rmtree(stale, ignore_errors=True)
+
+
 def replace_folder(new: str | os.PathLike, dest: str | os.PathLike) -> None:
     """Move the finished folder ``new`` to ``dest``, replacing what is there (checked by
     :func:`check_replaceable` first). The old folder is renamed aside, the new one renamed in,
-    then the old one deleted: at no moment is neither complete on disk, and if the second rename
-    fails the old folder is put back."""
+    then the old one deleted: at no moment is neither complete on disk; if the second rename
+    fails the old folder is put back, and if the process is killed between the renames, the next
+    :func:`check_replaceable` of ``dest`` puts it back (:func:`recover_replaced`)."""
     new, dest = Path(new), Path(dest)
     if not dest.exists():
         os.replace(new, dest)
         return
-    aside = dest.with_name(f".{dest.name}.replaced-{os.getpid()}")
+    aside = dest.with_name(f"{_aside(dest)}{os.getpid()}")
     shutil.rmtree(aside, ignore_errors=True)
     os.replace(dest, aside)
     try:
@@ -289,6 +326,23 @@ def check_resume(run_dir: str | os.PathLike, kind: str, settings: Mapping) -> No
         )
 
 
+def check_progress(run_dir: str | os.PathLike, config: Mapping) -> None:
+    """Refuse to resume ``run_dir`` with a resolved ``config`` that asks for fewer steps than its
+    checkpoints hold (the marker's ``done``, :func:`record_progress`), naming both."""
+    flat = _flatten(config)
+    done = (read_marker(run_dir) or {}).get("done", {})
+    short = [(k, v) for k, v in done.items() if isinstance(flat.get(k), int) and flat[k] < v]
+    if short:
+        raise FolderError(
+            f"resume=true, but {run_dir} holds a run that has done "
+            + ", ".join(f"{k}={v}" for k, v in short)
+            + ": resume with "
+            + ", ".join(f"{k} >= {v}" for k, v in short)
+            + " (more steps extend a run; fewer cannot undo them), or start a new run in another out_dir "
+            "(nothing was changed there)."
+        )
+
+
 def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, resume: bool) -> Path:
     """Check, then claim ``run_dir`` for a ``kind`` recipe run with the resolved ``config``:
     a new run needs an absent or empty folder; ``resume`` needs a run of the same kind with the
@@ -303,10 +357,20 @@ def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, r
     holds = run_dir.exists() and any(run_dir.iterdir())
     if holds and not resume:
         raise FolderError(f"{run_dir} already holds a run: pass resume=true to continue it, or another out_dir.")
+    done = {}
     if holds:
         check_resume(run_dir, kind, settings)
+        check_progress(run_dir, config)
+        done = (read_marker(run_dir) or {}).get("done", {})  # what its checkpoints hold (record_progress)
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_marker(run_dir, kind, format_version=RUN_FORMAT, settings_hash=settings_hash(settings), settings=settings)
+    write_marker(
+        run_dir,
+        kind,
+        format_version=RUN_FORMAT,
+        settings_hash=settings_hash(settings),
+        settings=settings,
+        **({"done": done} if done else {}),
+    )
     summary = run_dir / "summary.json"
     if summary.exists():
         os.replace(summary, run_dir / "summary.previous.json")

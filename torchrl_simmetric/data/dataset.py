@@ -38,7 +38,7 @@ from tqdm.auto import tqdm
 
 from torchrl_simmetric.data.nav2d_codec import Nav2DCodec
 from torchrl_simmetric.data.point_mass_codec import PointMassCodec
-from torchrl_simmetric.folders import check_replaceable, replace_folder, write_marker
+from torchrl_simmetric.folders import check_replaceable, recover_replaced, replace_folder, write_marker
 from torchrl_simmetric.utils import atomic_write_json
 
 __all__ = [
@@ -221,7 +221,9 @@ def _check_collection(s: CollectionSettings, out_dir: Path, overwrite: bool) -> 
 
 def _check_target(out_dir: Path, overwrite: bool) -> Path:
     """``out_dir`` resolved, if a dataset may be written there: it does not exist or is empty,
-    or (``overwrite``) holds a dataset of this library's (:func:`~torchrl_simmetric.folders.check_replaceable`)."""
+    or (``overwrite``) holds a dataset of this library's (:func:`~torchrl_simmetric.folders.check_replaceable`).
+    A replacement a crash cut short is finished first (:func:`~torchrl_simmetric.folders.recover_replaced`)."""
+    recover_replaced(out_dir)
     if out_dir.exists() and not overwrite and not (out_dir.is_dir() and not any(out_dir.iterdir())):
         raise FileExistsError(
             f"{out_dir} already exists: pass overwrite=True (recipe: overwrite=true) to replace the dataset "

@@ -15,7 +15,7 @@ from torchrl.record.loggers import get_logger
 from torchrl_simmetric.dqn.loop import make_dqn, make_env, train_loop
 from torchrl_simmetric.dqn.model import rescale_latent
 from torchrl_simmetric.dqn.settings import DQNSettings
-from torchrl_simmetric.folders import stamp_summary
+from torchrl_simmetric.folders import record_progress, stamp_summary
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, ENCODER_KINDS, build_encoder, data_init_, load_encoder
 from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.utils import atomic_write_json, atomic_write_text
@@ -91,9 +91,10 @@ def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float |
     return encoder, latent_factor
 
 
-def _make_log(run: DQNRun, run_dir: Path) -> Callable[[dict], None]:
+def _make_log(run: DQNRun, run_dir: Path, total_steps: int) -> Callable[[dict], None]:
     """Each evaluation's row to the TorchRL logger ``run.logger`` (under ``run_dir/logs``) and,
-    with ``run.progress``, to stdout."""
+    with ``run.progress``, to stdout; the steps its checkpoint holds (saved just before each
+    evaluation's row) to the folder's marker (:func:`~torchrl_simmetric.folders.record_progress`)."""
     logger = (
         None
         if run.logger in (None, "none", "")
@@ -107,6 +108,7 @@ def _make_log(run: DQNRun, run_dir: Path) -> Callable[[dict], None]:
                     logger.log_scalar(key, value, step=row["env_steps"])
         if run.progress:
             print(", ".join(f"{k} {v:.4g}" for k, v in row.items()), flush=True)
+        record_progress(run_dir, "total_steps", min(int(row["env_steps"]), total_steps))
 
     return log
 
@@ -129,7 +131,11 @@ def run_dqn_her(settings: DQNSettings, run: DQNRun, *, open_run_dir: Callable[[]
 
     # 2. Train.
     out = train_loop(
-        parts, settings, log=_make_log(run, run_dir), checkpoint_path=run_dir / "checkpoint.pt", resume=run.resume
+        parts,
+        settings,
+        log=_make_log(run, run_dir, settings.total_steps),
+        checkpoint_path=run_dir / "checkpoint.pt",
+        resume=run.resume,
     )
 
     # 3. Summary.

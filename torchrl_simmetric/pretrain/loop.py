@@ -177,6 +177,7 @@ def train_stage(
     autocast: str | None = None,
     resume: bool = False,
     progress: bool = True,
+    on_checkpoint: Callable[[int], None] | None = None,
 ) -> dict:
     """Run ``stage`` to ``total_steps``; returns the last logged metrics and timings.
 
@@ -202,7 +203,8 @@ def train_stage(
 
     With ``resume`` and an existing checkpoint, the loss module, optimisers and RNG state are
     restored and training continues from the checkpointed step, so an interrupted run and an
-    uninterrupted one take the same gradient steps.
+    uninterrupted one take the same gradient steps. ``on_checkpoint(step)`` runs after each
+    checkpoint is written (the recipe records the step in its run folder's marker).
 
     A loss term that becomes NaN or inf stops the stage with a ``FloatingPointError`` naming the
     first such step and term; it is noticed at the next logging or checkpoint step (the
@@ -242,6 +244,8 @@ def train_stage(
                 record.check_finite(stage.name, checkpoint_path, last_saved)  # only finite losses are saved
                 save_checkpoint(checkpoint_path, _checkpoint(stage, step, metrics, stopped))
                 last_saved = step
+                if on_checkpoint is not None:
+                    on_checkpoint(step)
             bar.update(1)
             if stopped:
                 break

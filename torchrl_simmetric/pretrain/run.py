@@ -18,7 +18,7 @@ from torchrl.record.loggers import get_logger
 
 from torchrl_simmetric.data import collect_dataset, load_dataset, load_dataset_meta, make_dataset_env
 from torchrl_simmetric.data.dataset import CODECS
-from torchrl_simmetric.folders import stamp_summary
+from torchrl_simmetric.folders import record_progress, stamp_summary
 from torchrl_simmetric.modules.io import DATA_INIT_STATES, build_encoder, data_init_, load_encoder, save_encoder
 from torchrl_simmetric.precision import resolve_autocast
 from torchrl_simmetric.pretrain.init import SMALL_START, init_from_base, scale_to_mean_distance
@@ -41,6 +41,10 @@ __all__ = ["PhiHooks", "run_pretraining"]
 PhiHooks = Callable[..., list[Callable[[int], None]]]
 
 
+#: The stage whose ``<name>.steps`` setting a stage's steps count, where it is not its own name.
+STEPS_OF = {"side_by_side": "multi_step"}
+
+
 @dataclass
 class _Run:
     """What both stages share: the run folder, the device, the data, and how a stage trains."""
@@ -56,7 +60,13 @@ class _Run:
 
     def train(self, stage: Stage) -> dict:
         """``stage`` trained to its end (or resumed), checkpointed as ``checkpoints/<name>.pt``."""
-        return train_stage(stage, checkpoint_path=self.dir / "checkpoints" / f"{stage.name}.pt", **self.train_kwargs)
+        return train_stage(
+            stage,
+            checkpoint_path=self.dir / "checkpoints" / f"{stage.name}.pt",
+            # the marker learns what the checkpoint holds: a resume asking for fewer steps is refused at once
+            on_checkpoint=lambda step: record_progress(self.dir, f"{STEPS_OF.get(stage.name, stage.name)}.steps", step),
+            **self.train_kwargs,
+        )
 
 
 def _make_logger(name: str | None, run_dir: Path):
@@ -245,6 +255,8 @@ def _side_by_side(settings: PretrainSettings, run: _Run) -> tuple[dict, dict]:
     """``side_by_side=true``: psi and phi trained together (the released code), both saved;
     returns psi's and phi's summaries (the stage's one record, each with its own terms)."""
     psi = build_encoder(run.observation_shape, settings.encoder).to(run.device)
+    states = -(-DATA_INIT_STATES // int(settings.batch_size))  # as the sequential path: encoder.data_init
+    data_init = data_init_(psi, settings.encoder, lambda: _observations(run.rb, states, run.device))
     psi_stage = single_step_stage(settings.single_step, psi, run.num_actions, run.rb.sample)
     psi_stage.stop_when = None  # psi trains as long as phi
     phi, phi_stage = _phi_stage(settings, psi, run, None)
@@ -254,6 +266,8 @@ def _side_by_side(settings: PretrainSettings, run: _Run) -> tuple[dict, dict]:
     psi_terms = ("loss_inverse", "loss_psi_forward", "accuracy")
     common = {"steps": record["steps"], "side_by_side": True, "dataset": str(Path(run.dataset).resolve())}
     psi_record = {**common, **{k: v for k, v in record.items() if k in psi_terms}}
+    if data_init is not None:
+        psi_record["data_init"] = data_init
     atomic_write_json(run.dir / "single_step_summary.json", psi_record)
     return psi_record, {**common, **{k: v for k, v in record.items() if k not in psi_terms}}
 

@@ -204,3 +204,8 @@ class PretrainSettings:
         check_int("log_every", self.log_every, minimum=0)
         check_int("checkpoint_every", self.checkpoint_every, minimum=0)
         check_int("seed", self.seed, minimum=0)
+        if self.side_by_side and self.multi_step.init == "psi":
+            raise ValueError(
+                "side_by_side=true trains psi alongside phi, so multi_step.init=psi would copy an untrained psi: "
+                "use multi_step.init=torch, fresh or small, or train psi first (side_by_side=false)."
+            )
