@@ -18,6 +18,7 @@ LAYERS = {
     "modules": 3,
     "objectives": 3,
     "config": 4,
+    "schema": 4,  # the recipes' config nodes, from the settings of pretrain and dqn
     "pretrain": 4,
     "dqn": 4,
     "analysis": 5,
