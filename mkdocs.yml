@@ -67,6 +67,7 @@ nav:
       - DQN + HER and Fig. 2: dqn_her.md
       - The point mass: point_mass.md
       - Distractors: distractors.md
+      - Configuration reference: configuration.md
   - Results:
       - Results: results.md
       - Fidelity to the exact metric: fidelity.md

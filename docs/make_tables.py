@@ -17,6 +17,9 @@ from pathlib import Path
 
 from torchrl_simmetric.analysis.curves import aggregate, load_histories, results_table, summarise
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import config_reference  # noqa: E402 (docs/config_reference.py, beside this script)
+
 DOCS = Path(__file__).resolve().parent
 TABLES = {
     DOCS / "results" / "fig2_cpu" / variant / "dqn": DOCS / "results" / "fig2_cpu" / variant / "table.txt"
@@ -278,6 +281,7 @@ def main(argv=None) -> int:
             out.write_text(text)
             print(f"wrote {out}")
     jobs = [(difference_table, FIG2_CPU, FIG2_CPU / "difference_table.txt")]
+    jobs += [(lambda _: config_reference.page(), None, config_reference.OUT)]
     for make, source, out in jobs:
         text = make(source)
         if args.check:

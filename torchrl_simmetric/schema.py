@@ -57,7 +57,7 @@ DQN_TOTAL_STEPS = 100_000
 
 #: ``recipes/reproduce.py``'s own settings (:class:`~torchrl_simmetric.config.ReproduceSettings`).
 REPRODUCE_DEFAULTS: dict[str, Any] = {
-    "inits": ["multi_step", "single_step", "none"],
+    "inits": ["multi_step", "single_step", "none"],  # the DQN inits compared (autoencoder: with autoencoder.steps)
     "seeds": [0, 1, 2, 3, 4],  # paper: 5 seeds
     "n_jobs": 2,  # parallel DQN runs on this machine (joblib launcher)
     # the DQN multirun's Hydra launcher: joblib | submitit_slurm on a cluster (pip install -e ".[cluster]",

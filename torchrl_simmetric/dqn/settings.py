@@ -40,7 +40,7 @@ class DQNSettings:
     gamma: float = 0.99  # paper: 0.99
     tau: float = 0.005  # paper: 0.005 (SoftUpdate)
     eps_init: float = 0.9  # paper: epsilon 0.9 -> 0.2 linearly over the first 10,000 steps
-    eps_end: float = 0.2
+    eps_end: float = 0.2  # the epsilon it ends at (paper: 0.2)
     eps_steps: int = 10_000  # linear: steps to reach eps_end; exponential: the decay's scale
     eps_schedule: str = "linear"  # paper: linear | exponential (released code: 0.2 + 0.7 exp(-t / 10,000))
     capacity: int = 1_000_000  # replay buffer transitions

@@ -153,7 +153,7 @@ class AutoencoderSettings:
     """
 
     steps: int = 0  # 0: no autoencoder (the paper has none)
-    lr: float = 1e-3
+    lr: float = 1e-3  # Adam's learning rate for the encoder and the decoder
 
     def __post_init__(self) -> None:
         check_int("autoencoder.steps", self.steps, minimum=0)
