@@ -25,6 +25,7 @@ Examples:
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
@@ -96,7 +97,7 @@ def read_marker(folder: str | os.PathLike) -> dict[str, Any] | None:
 def record_progress(run_dir: str | os.PathLike, key: str, value: int) -> None:
     """Record in ``run_dir``'s run marker that the run has checkpointed ``value`` of its setting
     ``key`` (e.g. ``total_steps``: 5000 env steps done): a resume that asks for less is then
-    refused before anything is written (:func:`check_resume`). Nothing happens in a folder that
+    refused before anything is written (:func:`check_progress`). Nothing happens in a folder that
     holds no run marker (a loop run outside a recipe)."""
     marker = read_marker(run_dir)
     if marker is None or "settings" not in marker:
@@ -169,7 +170,7 @@ def recover_replaced(dest: str | os.PathLike) -> None:
     dest = Path(dest)
     if not dest.parent.is_dir():
         return
-    asides = sorted(dest.parent.glob(_aside(dest) + "*"), key=lambda p: p.stat().st_mtime)
+    asides = sorted(dest.parent.glob(glob.escape(_aside(dest)) + "*"), key=lambda p: p.stat().st_mtime)
     if asides and not dest.exists():
         restored = asides.pop()  # the newest: the folder that was there last
         os.replace(restored, dest)
