@@ -104,6 +104,8 @@ def table(runs_dir: Path) -> str:
 #: Standard errors of the difference by which an init must lead every other for Fig. 2 to count
 #: as "leads" (the paper's claim: multi-step leads both).
 LEADS_BY = 2.0
+#: The inits every Fig. 2 comparison needs.
+FIG2_INITS = ("multi_step", "single_step", "none")
 NAMES = {
     "multi_step": "multi-step",
     "single_step": "single-step",
@@ -148,16 +150,24 @@ def _auc(source: Path) -> dict[str, tuple[float, float, int]]:
 
 def fig2_verdict(auc: dict[str, tuple[float, float, int]]) -> tuple[str, str]:
     """The verdict and the numbers of a Fig. 2 row: which init leads every other by
-    :data:`LEADS_BY` standard errors of the difference (the paper: multi-step), if any."""
+    :data:`LEADS_BY` standard errors of the difference (the paper: multi-step), if any. No verdict
+    without the three inits of Fig. 2 and two seeds of each (one seed has no standard error)."""
+    auc = {init: row for init, row in auc.items() if row[0] == row[0]}  # drop NaN rows
     order = sorted(auc, key=lambda init: -auc[init][0])
-    (lead, (m, se, _)), rest = (order[0], auc[order[0]]), order[1:]
+    numbers = "AUC " + ", ".join(f"{NAMES[i]} {auc[i][0]:.3f} +- {auc[i][1]:.3f}" for i in order)
+    missing = [NAMES[i] for i in FIG2_INITS if i not in auc]
+    if missing or min(n for _, _, n in auc.values()) < 2:
+        why = f"no {', '.join(missing)} runs" if missing else "fewer than 2 seeds of an init"
+        return f"incomplete ({why})", numbers
+    lead, rest = order[0], order[1:]
+    m, se, _ = auc[lead]
     z = {o: (m - auc[o][0]) / max((se**2 + auc[o][1] ** 2) ** 0.5, 1e-12) for o in rest}
-    if all(v >= LEADS_BY for v in z.values()):
+    closest = min(z, key=z.get)
+    if z[closest] >= LEADS_BY:
         verdict = ("**reproduced**" if lead == "multi_step" else "**not reproduced**") + f": {NAMES[lead]} leads"
     else:
         verdict = f"**not reproduced**: no init leads by {LEADS_BY:g} standard errors"
-    numbers = "AUC " + ", ".join(f"{NAMES[i]} {auc[i][0]:.3f} +- {auc[i][1]:.3f}" for i in order)
-    numbers += f" ({NAMES[lead]} {z[rest[0]]:.1f} standard errors above {NAMES[rest[0]]})"
+    numbers += f" ({NAMES[lead]} {z[closest]:.1f} standard errors above {NAMES[closest]})"
     return verdict, numbers
 
 
@@ -212,7 +222,7 @@ DIFFERENCES = (
     ("released", "(a) `preset=[cpu,released]`: every difference of the released code at once"),
     ("defaults", "(b) the library's defaults"),
     ("psi1k", "(c) psi 1,000 steps, no early stop (`single_step.steps=1000 single_step.stop_accuracy=null`)"),
-    ("psirel", "(c) psi by the released loss, 1,000 steps (forward term 0.8, [z, z'], lr 2e-4, torch init)"),
+    ("psirel", "(d) psi by the released loss, 1,000 steps (forward term 0.8, [z, z'], lr 2e-4, torch init)"),
 )
 FIG2_CPU = DOCS / "results" / "fig2_cpu"
 #: Seeds per init a Fig. 2 verdict needs before it can change a default.
@@ -244,7 +254,7 @@ def difference_table(folder: Path = FIG2_CPU) -> str:
                 cells[2] += " (b)"
             seeds = sorted(n for _, _, n in auc.values())
             verdict = fig2_verdict(auc)[0]
-            if seeds[0] < DECIDING_SEEDS:
+            if seeds[0] < DECIDING_SEEDS and not verdict.startswith("incomplete"):
                 verdict += f" so far ({seeds[0]}-{seeds[-1]} seeds; {DECIDING_SEEDS} decide)"
         else:
             cells, verdict = ["not yet run"] * 3, "-"
@@ -267,7 +277,10 @@ def difference_table(folder: Path = FIG2_CPU) -> str:
 
 def with_verdicts(text: str, anchor_prefix: str) -> str:
     """``text`` with its generated verdict table (between :data:`BEGIN` and :data:`END`) rewritten."""
-    start, stop = text.index(BEGIN), text.index(END) + len(END)
+    if BEGIN not in text:
+        raise ValueError(f"the page has no {BEGIN!r} line: put it (and {END!r}) where the verdict table goes.")
+    start = text.index(BEGIN)
+    stop = text.index(END, start) + len(END)
     return text[:start] + verdict_table(anchor_prefix) + text[stop:]
 
 

@@ -285,6 +285,13 @@ def test_a_replacement_killed_between_its_renames_is_finished_by_the_next_collec
     collect_dataset(out, TINY, seed=1, overwrite=True, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
     assert _snapshot(out)["transitions/action.memmap"] != before["transitions/action.memmap"]
+    # an aside beside a folder this library did not write is kept (it may be the only copy)
+    out.rename(tmp_path / ".ds.replaced-12347")
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(FileExistsError):
+        collect_dataset(out, TINY, seed=1, overwrite=True, progress=False)
+    assert (tmp_path / ".ds.replaced-12347" / ".torchrl_simmetric.json").exists()
 
 
 def test_a_dataset_without_a_marker_from_an_older_version_may_still_be_replaced(tmp_path):

@@ -95,3 +95,21 @@ def test_the_generated_results_tables_are_up_to_date():
         [sys.executable, str(ROOT / "docs" / "make_tables.py"), "--check"], cwd=ROOT, capture_output=True, text=True
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_a_fig2_verdict_follows_from_the_aucs():
+    """An init leads when it is LEADS_BY standard errors of the difference above each other init;
+    no verdict without all three inits and two seeds of each."""
+    sys.path.insert(0, str(ROOT / "docs"))
+    from make_tables import LEADS_BY, fig2_verdict
+
+    se = 0.01
+    gap = LEADS_BY * (2 * se**2) ** 0.5  # exactly LEADS_BY standard errors of the difference
+    lead = {"multi_step": (0.5, se, 5), "single_step": (0.5 - 1.01 * gap, se, 5), "none": (0.3, se, 5)}
+    assert fig2_verdict(lead)[0] == "**reproduced**: multi-step leads"
+    close = {**lead, "single_step": (0.5 - 0.99 * gap, se, 5)}
+    assert "no init leads" in fig2_verdict(close)[0] and "above single-step" in fig2_verdict(close)[1]
+    other = {**lead, "single_step": (0.7, se, 5)}
+    assert fig2_verdict(other)[0] == "**not reproduced**: single-step leads"
+    assert fig2_verdict({**lead, "none": (0.3, 0.0, 1)})[0].startswith("incomplete")
+    assert fig2_verdict({k: v for k, v in lead.items() if k != "single_step"})[0] == "incomplete (no single-step runs)"

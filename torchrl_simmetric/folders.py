@@ -166,15 +166,33 @@ def _aside(dest: Path) -> str:
 def recover_replaced(dest: str | os.PathLike) -> None:
     """Finish a :func:`replace_folder` that a crash cut short: if ``dest`` is missing but its old
     copy is still aside (killed between the two renames), the old copy is put back; old copies
-    beside a complete ``dest`` (killed before the old one was deleted) are deleted."""
+    beside a complete ``dest`` of this library's (killed before the old one was deleted) are
+    deleted. Asides beside a ``dest`` this library did not write are left alone and named. One
+    writer per ``dest`` at a time is assumed (two collections into one folder race anyway)."""
     dest = Path(dest)
     if not dest.parent.is_dir():
         return
-    asides = sorted(dest.parent.glob(glob.escape(_aside(dest)) + "*"), key=lambda p: p.stat().st_mtime)
+    asides = []
+    for path in dest.parent.glob(glob.escape(_aside(dest)) + "*"):
+        try:
+            asides.append((path.stat().st_mtime, path))
+        except FileNotFoundError:  # another process finished its swap meanwhile
+            continue
+    asides = [path for _, path in sorted(asides)]
     if asides and not dest.exists():
         restored = asides.pop()  # the newest: the folder that was there last
         os.replace(restored, dest)
         print(f"{dest}: put back the folder an interrupted replacement had moved aside ({restored.name})", flush=True)
+    if not asides:
+        return
+    if read_marker(dest) is None:
+        names = ", ".join(p.name for p in asides)
+        print(
+            f"{dest} is not this library's output, so the copies an interrupted replacement left beside it are kept: "
+            f"{names} (move or delete them yourself)",
+            flush=True,
+        )
+        return
     for stale in asides:
         shutil.rmtree(stale, ignore_errors=True)
 

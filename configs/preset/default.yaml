@@ -1,2 +1,2 @@
 # @package _global_
-# The default preset: the values written in each recipe's own config.
+# The default preset: each recipe's defaults (the settings dataclasses', torchrl_simmetric/schema.py).

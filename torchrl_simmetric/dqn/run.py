@@ -33,8 +33,8 @@ LATENT_SCALES = (None, "none", "unit", "pretrained")
 
 @dataclass(kw_only=True)
 class DQNRun:
-    """What a run of ``recipes/dqn_her.py`` adds around the training loop (see
-    ``configs/dqn_her.yaml``)."""
+    """What a run of ``recipes/dqn_her.py`` adds around the training loop (its defaults are the
+    recipe's, :func:`torchrl_simmetric.schema.dqn_her_schema`)."""
 
     init: str = "none"  # none | single_step (psi) | multi_step (phi): the Q-network's encoder
     encoder_path: str | None = None  # out_dir of recipes/pretrain.py (needed unless init=none)
@@ -91,7 +91,7 @@ def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float |
     return encoder, latent_factor
 
 
-def _make_log(run: DQNRun, run_dir: Path, total_steps: int) -> Callable[[dict], None]:
+def _make_log(run: DQNRun, run_dir: Path, frames_per_batch: int) -> Callable[[dict], None]:
     """Each evaluation's row to the TorchRL logger ``run.logger`` (under ``run_dir/logs``) and,
     with ``run.progress``, to stdout; the steps its checkpoint holds (saved just before each
     evaluation's row) to the folder's marker (:func:`~torchrl_simmetric.folders.record_progress`)."""
@@ -108,7 +108,8 @@ def _make_log(run: DQNRun, run_dir: Path, total_steps: int) -> Callable[[dict], 
                     logger.log_scalar(key, value, step=row["env_steps"])
         if run.progress:
             print(", ".join(f"{k} {v:.4g}" for k, v in row.items()), flush=True)
-        record_progress(run_dir, "total_steps", min(int(row["env_steps"]), total_steps))
+        # a run ends on the batch that passes total_steps: any total_steps above steps - batch gives this run
+        record_progress(run_dir, "total_steps", max(1, int(row["env_steps"]) - frames_per_batch + 1))
 
     return log
 
@@ -133,7 +134,7 @@ def run_dqn_her(settings: DQNSettings, run: DQNRun, *, open_run_dir: Callable[[]
     out = train_loop(
         parts,
         settings,
-        log=_make_log(run, run_dir, settings.total_steps),
+        log=_make_log(run, run_dir, settings.num_envs * settings.steps_per_batch),
         checkpoint_path=run_dir / "checkpoint.pt",
         resume=run.resume,
     )

@@ -1,6 +1,6 @@
-"""The settings of pretraining, as typed values mirroring ``configs/pretrain.yaml``'s groups
-(the recipe's config reaches them through
-:func:`torchrl_simmetric.config.pretrain_settings_from_config`)."""
+"""The settings of pretraining, as typed values: the defaults of ``recipes/pretrain.py``'s config
+(:func:`torchrl_simmetric.schema.pretrain_schema`), which reaches them through
+:func:`torchrl_simmetric.config.pretrain_settings_from_config`."""
 
 from __future__ import annotations
 
