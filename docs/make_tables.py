@@ -23,7 +23,7 @@ import config_reference  # noqa: E402 (docs/config_reference.py, beside this scr
 DOCS = Path(__file__).resolve().parent
 TABLES = {
     DOCS / "results" / "fig2_cpu" / variant / "dqn": DOCS / "results" / "fig2_cpu" / variant / "table.txt"
-    for variant in ("released", "defaults", "psi1k", "psirel")
+    for variant in ("released", "defaults", "psi1k", "psirel", "psifwd")
 }
 LOCALITY = {DOCS / "results" / "psi_locality": DOCS / "results" / "psi_locality" / "table.txt"}
 #: Fig. 2 tables of earlier presets, from the summarised results JSON their reproduce run wrote.
@@ -223,6 +223,7 @@ DIFFERENCES = (
     ("defaults", "(b) the library's defaults"),
     ("psi1k", "(c) psi 1,000 steps, no early stop (`single_step.steps=1000 single_step.stop_accuracy=null`)"),
     ("psirel", "(d) psi by the released loss, 1,000 steps (forward term 0.8, [z, z'], lr 2e-4, torch init)"),
+    ("psifwd", "(e) row (c) + the released psi's forward term alone (`single_step.forward_coef=0.8`)"),
 )
 FIG2_CPU = DOCS / "results" / "fig2_cpu"
 #: Rows whose DQN settings differ from the defaults': they cannot borrow row (b)'s no-pretraining runs.
