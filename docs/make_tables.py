@@ -352,45 +352,37 @@ def with_verdicts(text: str, anchor_prefix: str) -> str:
     return text[:start] + verdict_table(anchor_prefix) + text[stop:]
 
 
+def _refresh(path: Path, text: str, check: bool, stale: list[str]) -> None:
+    """Write ``text`` to ``path`` if it differs (or, with ``check``, note ``path`` as stale)."""
+    if path.exists() and path.read_text() == text:
+        return
+    if check:
+        stale.append(str(path))
+    else:
+        path.write_text(text)
+        print(f"wrote {path}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true")
     args = parser.parse_args(argv)
-    stale = []
     jobs = [(table, runs_dir, out) for runs_dir, out in TABLES.items() if runs_dir.exists()]
     jobs += [(summary_table, path, out) for path, out in SUMMARIES.items()]
     jobs += [(locality_table, folder, out) for folder, out in LOCALITY.items()]
     jobs += [(invariance_table, folder, out) for folder, out in INVARIANCE.items() if folder.exists()]
-    for make, source, out in jobs:
-        text = make(source)
-        if args.check:
-            if not out.exists() or out.read_text() != text:
-                stale.append(str(out))
-        else:
-            out.write_text(text)
-            print(f"wrote {out}")
-    jobs = [(difference_table, FIG2_CPU, FIG2_CPU / "difference_table.txt")]
+    jobs += [(difference_table, FIG2_CPU, FIG2_CPU / "difference_table.txt")]
     jobs += [(lambda _: config_reference.page(), None, config_reference.OUT)]
     jobs += [(attention_table, PRETRAIN_RUN, DOCS / "results" / "fig3_attention_table.txt")]
     jobs += [(yardstick_table, PRETRAIN_RUN, DOCS / "results" / "yardstick_table.txt")]
     jobs += [(earlier_cpu_1x1_table, DOCS / "figures", DOCS / "results" / "fig2_cpu_1x1_earlier_table.txt")]
+    jobs += [
+        (lambda path, p=prefix: with_verdicts(path.read_text(), p), path, path)
+        for path, prefix in VERDICT_TARGETS.items()
+    ]
+    stale: list[str] = []
     for make, source, out in jobs:
-        text = make(source)
-        if args.check:
-            if not out.exists() or out.read_text() != text:
-                stale.append(str(out))
-        else:
-            out.write_text(text)
-            print(f"wrote {out}")
-    for path, prefix in VERDICT_TARGETS.items():
-        text = path.read_text()
-        new = with_verdicts(text, prefix)
-        if args.check:
-            if new != text:
-                stale.append(str(path))
-        elif new != text:
-            path.write_text(new)
-            print(f"wrote the verdicts of {path}")
+        _refresh(out, make(source), args.check, stale)
     if stale:
         print("out of date (run python docs/make_tables.py): " + ", ".join(stale))
         return 1
