@@ -129,7 +129,6 @@ def check_replaceable(path: str | os.PathLike, kind: str, expected: set[str] | N
             f"out_dir={given} is the working directory or one of its ancestors ({resolved}): replacing it would "
             f"delete everything in it. Write to a folder of its own, e.g. out_dir=outputs/{kind}s/<name>."
         )
-    recover_replaced(resolved)
     if not resolved.exists():
         return resolved
     if not resolved.is_dir():
@@ -201,8 +200,8 @@ def replace_folder(new: str | os.PathLike, dest: str | os.PathLike) -> None:
     """Move the finished folder ``new`` to ``dest``, replacing what is there (checked by
     :func:`check_replaceable` first). The old folder is renamed aside, the new one renamed in,
     then the old one deleted: at no moment is neither complete on disk; if the second rename
-    fails the old folder is put back, and if the process is killed between the renames, the next
-    :func:`check_replaceable` of ``dest`` puts it back (:func:`recover_replaced`)."""
+    fails the old folder is put back; if the process is killed between the renames,
+    :func:`recover_replaced` puts it back (a collection calls it before checking its folder)."""
     new, dest = Path(new), Path(dest)
     if not dest.exists():
         os.replace(new, dest)
