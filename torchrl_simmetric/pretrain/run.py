@@ -199,8 +199,7 @@ def _single_step(settings: PretrainSettings, run: _Run) -> tuple[nn.Module, dict
     if settings.resume and psi_path.exists():
         psi.load_state_dict(load_encoder(psi_path, "single_step").state_dict())
         return psi, json.loads((run.dir / "single_step_summary.json").read_text())
-    states = -(-DATA_INIT_STATES // int(settings.batch_size))  # batches from the dataset, when asked
-    data_init = data_init_(psi, settings.encoder, lambda: _observations(run.rb, states, run.device))
+    data_init = _data_init(psi, settings, run)
     record = run.train(single_step_stage(ss, psi, run.num_actions, run.rb.sample))
     record = {**record, "dataset": str(Path(run.dataset).resolve())}  # for a later single_step.from_run
     if data_init is not None:
@@ -212,6 +211,13 @@ def _single_step(settings: PretrainSettings, run: _Run) -> tuple[nn.Module, dict
 
 def _observations(rb: TensorDictReplayBuffer, batches: int, device: torch.device) -> torch.Tensor:
     return torch.cat([rb.sample()["observation"] for _ in range(batches)]).to(device)
+
+
+def _data_init(psi: nn.Module, settings: PretrainSettings, run: _Run) -> dict | None:
+    """``encoder.data_init`` on the fresh ``psi``, on ~DATA_INIT_STATES states of the run's data
+    (whole batches, drawn only when asked); its report, or ``None`` when not asked."""
+    batches = -(-DATA_INIT_STATES // int(settings.batch_size))
+    return data_init_(psi, settings.encoder, lambda: _observations(run.rb, batches, run.device))
 
 
 def _phi_stage(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks: PhiHooks | None):
@@ -255,8 +261,7 @@ def _side_by_side(settings: PretrainSettings, run: _Run) -> tuple[dict, dict]:
     """``side_by_side=true``: psi and phi trained together (the released code), both saved;
     returns psi's and phi's summaries (the stage's one record, each with its own terms)."""
     psi = build_encoder(run.observation_shape, settings.encoder).to(run.device)
-    states = -(-DATA_INIT_STATES // int(settings.batch_size))  # as the sequential path: encoder.data_init
-    data_init = data_init_(psi, settings.encoder, lambda: _observations(run.rb, states, run.device))
+    data_init = _data_init(psi, settings, run)
     psi_stage = single_step_stage(settings.single_step, psi, run.num_actions, run.rb.sample)
     psi_stage.stop_when = None  # psi trains as long as phi
     phi, phi_stage = _phi_stage(settings, psi, run, None)
