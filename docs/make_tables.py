@@ -5,13 +5,15 @@
 
 Each entry: a folder of DQN runs (``<init>_<seed>/history.json``) and the Markdown file its
 Fig. 2 table is written to, or a folder of ``benchmarks/psi_locality.py`` records and its table;
-the pages include those files (``--8<--``).
+the pages include those files (``--8<--``). Numbers in the pages' prose are inline numbers
+(:data:`INLINE`): each names its JSON file and key, and this script rewrites it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -352,6 +354,75 @@ def with_verdicts(text: str, anchor_prefix: str) -> str:
     return text[:start] + verdict_table(anchor_prefix) + text[stop:]
 
 
+#: An inline number: ``<!--n FILE KEY FORMAT-->text<!--/n-->``, FILE relative to docs/, KEY a dotted
+#: path into its JSON (integers index lists; ``KEY/KEY`` is the ratio of two), FORMAT a Python format
+#: spec (``.3f``, ``,.0f``, ``.0%``); the text between the markers is rewritten from the JSON.
+INLINE = re.compile(r"<!--n (\S+) (\S+) ([^\s-]+)-->(.*?)<!--/n-->")
+#: The pages searched for inline numbers.
+INLINE_PAGES = (DOCS.parent / "README.md", *sorted(DOCS.glob("*.md")))
+
+
+def _lookup(data, key: str, source: str) -> float:
+    value = data
+    for part in key.split("."):
+        try:
+            value = value[int(part)] if isinstance(value, list) else value[part]
+        except (KeyError, IndexError, ValueError, TypeError):
+            why = f"{source} has no {key!r} (no {part!r} there): correct the key of its inline number"
+            raise KeyError(why) from None
+    if isinstance(value, (list, tuple)):  # a (mean, standard error) pair: the mean
+        value = value[0]
+    return value
+
+
+def inline_source(path: Path) -> dict:
+    """What an inline number's FILE reads: a JSON file, or a folder of DQN runs as its Fig. 2 summary
+    (per init: ``auc``, ``success_at_<steps>``, ... as in :func:`table`; ``greedy`` and ``wall_s``,
+    each ``.mean`` / ``.min`` / ``.max`` over seeds of the last greedy evaluation and of the run's
+    seconds; ``runs.wall_s`` the same over every run). A Fig. 2 summary (either kind) also gets
+    ``lead.<a>.<b>``: standard errors of the difference by which init a's AUC is above b's."""
+    if not path.exists():
+        raise FileNotFoundError(f"an inline number reads {path}, which does not exist: commit it or fix the path")
+    if path.is_dir():
+        runs = load_histories(path)
+        data = summarise(aggregate(runs, "success_rate"))
+        for init, histories in runs.items():
+            for name, key in (("greedy", "eval_success_rate"), ("wall_s", "wall_s")):
+                last = [h[-1][key] for h in histories]
+                data[init][name] = {"mean": sum(last) / len(last), "min": min(last), "max": max(last)}
+    else:
+        data = json.loads(path.read_text())
+    if isinstance(data, dict) and data and all(isinstance(row, dict) and "auc" in row for row in data.values()):
+        data["lead"] = {
+            a: {
+                b: (ra["auc"][0] - rb["auc"][0]) / max((ra["auc"][1] ** 2 + rb["auc"][1] ** 2) ** 0.5, 1e-12)
+                for b, rb in data.items()
+                if b != a
+            }
+            for a, ra in list(data.items())
+        }
+    if path.is_dir():  # every run of the folder: its seconds
+        seconds = [h[-1]["wall_s"] for histories in runs.values() for h in histories]
+        data["runs"] = {"wall_s": {"min": min(seconds), "max": max(seconds), "mean": sum(seconds) / len(seconds)}}
+    return data
+
+
+def with_numbers(text: str, docs: Path = DOCS) -> str:
+    """``text`` with every inline number (:data:`INLINE`) rewritten from its JSON file."""
+    cache: dict[str, object] = {}
+
+    def number(match: re.Match) -> str:
+        file, key, spec, _ = match.groups()
+        if file not in cache:
+            cache[file] = inline_source(docs / file)
+        source = f"docs/{file}"
+        parts = [_lookup(cache[file], k, source) for k in key.split("/")]
+        value = parts[0] / parts[1] if len(parts) == 2 else parts[0]
+        return f"<!--n {file} {key} {spec}-->{value:{spec}}<!--/n-->"
+
+    return INLINE.sub(number, text)
+
+
 def _refresh(path: Path, text: str, check: bool, stale: list[str]) -> None:
     """Write ``text`` to ``path`` if it differs (or, with ``check``, note ``path`` as stale)."""
     if path.exists() and path.read_text() == text:
@@ -380,6 +451,7 @@ def main(argv=None) -> int:
         (lambda path, p=prefix: with_verdicts(path.read_text(), p), path, path)
         for path, prefix in VERDICT_TARGETS.items()
     ]
+    jobs += [(lambda path: with_numbers(path.read_text()), path, path) for path in INLINE_PAGES]
     stale: list[str] = []
     for make, source, out in jobs:
         _refresh(out, make(source), args.check, stale)

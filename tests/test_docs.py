@@ -113,3 +113,30 @@ def test_a_fig2_verdict_follows_from_the_aucs():
     assert fig2_verdict(other)[0] == "**not reproduced**: single-step leads"
     assert fig2_verdict({**lead, "none": (0.3, 0.0, 1)})[0].startswith("incomplete")
     assert fig2_verdict({k: v for k, v in lead.items() if k != "single_step"})[0] == "incomplete (no single-step runs)"
+
+
+def test_an_inline_number_is_rewritten_from_its_json(tmp_path):
+    """A prose number names its JSON file and key: a stale value is replaced by the file's, a
+    ``KEY/KEY`` is a ratio, a Fig. 2 summary gets the standard errors of each difference, and a key
+    that is not in the file is refused with the key named."""
+    sys.path.insert(0, str(ROOT / "docs"))
+    import json
+
+    from make_tables import with_numbers
+
+    (tmp_path / "r.json").write_text(json.dumps({"a": {"b": [0.25, 0.5]}, "c": 8.0}))
+    (tmp_path / "f.json").write_text(json.dumps({"multi_step": {"auc": [0.6, 0.03]}, "none": {"auc": [0.5, 0.04]}}))
+    page = (
+        "x <!--n r.json a.b.1 .2f-->9.99<!--/n--> y <!--n r.json c/a.b.0 .1f-->0<!--/n--> "
+        "z <!--n f.json lead.multi_step.none .2f-->?<!--/n-->"
+    )
+    out = with_numbers(page, docs=tmp_path)
+    assert out == (
+        "x <!--n r.json a.b.1 .2f-->0.50<!--/n--> y <!--n r.json c/a.b.0 .1f-->32.0<!--/n--> "
+        "z <!--n f.json lead.multi_step.none .2f-->2.00<!--/n-->"  # 0.1 / sqrt(0.03^2 + 0.04^2)
+    )
+    assert with_numbers(out, docs=tmp_path) == out
+    with pytest.raises(KeyError, match="'a.x'"):
+        with_numbers("<!--n r.json a.x .2f-->1<!--/n-->", docs=tmp_path)
+    with pytest.raises(FileNotFoundError, match="missing.json"):
+        with_numbers("<!--n missing.json a .2f-->1<!--/n-->", docs=tmp_path)
