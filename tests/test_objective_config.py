@@ -61,10 +61,15 @@ def test_a_preset_budget_still_wins_over_the_objective_budget():
     assert named.multi_step.steps == 500_000
 
 
-def test_psi_stops_early_by_default_and_runs_all_steps_at_the_papers_budget():
-    assert pretrain_cfg().single_step.stop_accuracy == 0.97
-    assert pretrain_cfg("preset=paper").single_step.stop_accuracy is None
-    assert pretrain_cfg("preset=point_mass_paper").single_step.stop_accuracy is None
+def test_psi_has_the_forward_term_by_default_and_the_papers_loss_in_its_presets():
+    """psi trains its whole budget with the released code's latent forward term by default; the
+    paper's presets drop the term (the paper's psi loss is the inverse model's alone)."""
+    default = pretrain_cfg().single_step
+    assert (default.stop_accuracy, default.forward_coef) == (None, 0.8)
+    for preset in ("paper", "point_mass_paper"):
+        paper = pretrain_cfg(f"preset={preset}").single_step
+        assert (paper.stop_accuracy, paper.forward_coef, paper.steps) == (None, 0.0, 500_000)
+    assert pretrain_cfg("preset=point_mass_cpu").single_step.steps == 1_800  # its earlier runs' budget
 
 
 def test_psi_learns_at_the_measured_rate_by_default_and_at_the_papers_in_its_presets():

@@ -16,6 +16,8 @@ env:
   view_size: 5.0
   frame_skip: 10
 num_transitions: 300_000
+single_step:
+  steps: 1_800            # paper: 500,000; the point mass keeps the psi budget of 0.2.0 (docs/point_mass.md)
 num_envs: 256
 frames_per_batch: 16_384
 total_steps: 6_000        # DQN env steps per run

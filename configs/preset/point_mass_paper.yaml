@@ -13,6 +13,7 @@ single_step:
   lr: 2e-4                  # the paper's (the recipe's default: 5e-4)
   stop_accuracy: null       # all steps, as the paper
   head_inputs: pair         # the paper's inverse model reads [z, z'] (the recipe's default: difference)
+  forward_coef: 0.0         # the paper's psi loss has no latent forward term (the recipe's default: 0.8)
 multi_step:
   steps: 500_000
   base_scale: none

@@ -63,17 +63,19 @@ class SingleStepSettings:
         ValueError: single_step.stop_accuracy must lie in (0, 1] or be null (never stop early), got 97.
     """
 
-    steps: int = 1_800  # paper: 500_000 (preset=paper); a cap once stop_accuracy ends the stage
+    steps: int = 1_000  # paper: 500_000 (preset=paper); a cap when stop_accuracy ends the stage
     # deviation: paper 2e-4 (preset=paper), whose plateau at chance accuracy lasted ~650-1,600
     # steps on Nav2D 20 x 20 (seeds 0-2, the paper's head); at 5e-4 it lasted ~575-600 (docs/fidelity.md)
     lr: float = 5e-4
-    forward_coef: float = 0.0  # released code: 0.8 (adds a latent forward MSE); paper: none
+    # deviation: paper none (preset=paper); released code 0.8: + 0.8 x a latent forward-model MSE,
+    # which made phi the better DQN start on preset=cpu (docs/results.md, "one difference at a time")
+    forward_coef: float = 0.8
     # deviation: paper "pair" (the inverse model reads [z, z']); "difference" reads [z, z' - z], which
     # shortened psi's plateau at chance accuracy ~4x on Nav2D (docs/pretraining.md, "psi's plateau")
     head_inputs: str = "difference"
-    # deviation: end the stage early once the inverse model's accuracy over a logging window
-    # reaches this (None: train all ``steps``, the paper)
-    stop_accuracy: float | None = 0.97
+    # End the stage early once the inverse model's accuracy over a logging window reaches this
+    # (None: train all ``steps``, the paper and the default: a psi stopped at 97 % is not local)
+    stop_accuracy: float | None = None
     # A finished run folder: reuse its psi (and its dataset when there is no dataset) and train
     # only phi, e.g. to compare multi-step variants on one psi.
     from_run: str | None = None
