@@ -53,6 +53,24 @@ def test_data_init_makes_the_fresh_q_encoder_vary_on_unseen_states():
     assert float(spreads[True].median()) > 3 * float(spreads[False].median())
 
 
+def test_a_fresh_q_encoder_follows_the_runs_seed_not_torchs_state():
+    """init=none draws the same weights for the same seed whatever torch's generator held before,
+    and other weights for another seed (the run's numbers repeat from its seed)."""
+    from torchrl_simmetric.dqn.run import DQNRun, make_encoder
+
+    group = dict(latent_dim=8, hidden_channels=[4, 4, 4, 8, 8], kernel_sizes=[1, 1, 1, 3, 3, 3])
+    group["pool_after"] = [1, 1, 1, 2, 2, 1]
+
+    def weights(seed: int, state: int) -> torch.Tensor:
+        torch.manual_seed(state)
+        settings = DQNSettings(env_kwargs=dict(EMPTY_6x6), total_steps=1, seed=seed)
+        encoder, _ = make_encoder(settings, DQNRun(init="none", encoder=group))
+        return torch.cat([p.detach().flatten() for p in encoder.parameters()])
+
+    torch.testing.assert_close(weights(3, state=0), weights(3, state=1), rtol=0, atol=0)
+    assert not torch.equal(weights(3, state=0), weights(4, state=0))
+
+
 def test_greedy_success_rate_against_hand_computed_outcomes():
     env = Nav2DEnv(**EMPTY_8x8, batch_size=(64,))
     assert greedy_success_rate(lambda td: td.set("action", env.expert_action(td)), env, seed=3) == 1.0

@@ -69,9 +69,11 @@ def _reset_states(settings: DQNSettings, seed_offset: int, num: int) -> torch.Te
 
 def make_encoder(settings: DQNSettings, run: DQNRun) -> tuple[nn.Module, float | None]:
     """The Q-network's encoder for ``settings``' env, built or loaded as ``run`` says, and the
-    factor ``latent_scale`` scaled it by (None: not scaled)."""
+    factor ``latent_scale`` scaled it by (None: not scaled). A fresh encoder's weights are drawn
+    from torch's generator seeded with ``settings.seed``, so that a run repeats from its seed."""
     observation_shape = tuple(make_env(settings, seed=0).observation_spec["observation"].shape[-3:])
     if run.init == "none":
+        torch.manual_seed(int(settings.seed))
         encoder = build_encoder(observation_shape, run.encoder)
         data_init_(encoder, run.encoder, lambda: _reset_states(settings, DATA_INIT_SEED_OFFSET, DATA_INIT_STATES))
     else:

@@ -1,6 +1,7 @@
 inits:
 - multi_step
 - single_step
+- none
 seeds:
 - 0
 - 1
@@ -9,16 +10,12 @@ seeds:
 - 4
 n_jobs: 2
 launcher: joblib
-pretrain_overrides:
-- dataset=/work/main/outputs/data_cpu
-- single_step.steps=1000
-- single_step.stop_accuracy=null
-- single_step.forward_coef=0.8
+pretrain_overrides: []
 dqn_overrides: []
 seed: 0
 device: cpu
+out_dir: /work/main/outputs/r27/repro_cpu
 progress: false
-out_dir: /work/main/outputs/psifwd
 env:
   name: nav2d
   dataset_epsilon: 0.5
@@ -28,8 +25,6 @@ env:
   min_goal_dist: 5
   max_steps: 30
   layout: random
-  distractors: 0
-  distractor_noise: 0.0
 num_transitions: 1000000
 total_steps: 10000
 exploration:
