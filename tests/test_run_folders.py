@@ -10,6 +10,7 @@ from conftest import tiny_reproduce_settings
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+import torchrl_simmetric
 from torchrl_simmetric.config import run_dqn_her_from_config
 from torchrl_simmetric.folders import (
     FolderError,
@@ -61,6 +62,7 @@ def test_a_finished_run_records_its_recipe_settings_and_hash(dqn_run):
     assert marker["kind"] == "dqn_her" and marker["format_version"] == 1
     config = OmegaConf.to_container(dqn_cfg(f"out_dir={out}"), resolve=True)
     assert marker["settings_hash"] == settings_hash(run_settings(config)) == summary["settings_hash"]
+    assert summary["version"] == torchrl_simmetric.__version__
     assert "gamma" in marker["settings"] and "total_steps" not in marker["settings"]  # steps only extend
     assert finished_summary(out, "dqn_her", config)["env_steps"] == summary["env_steps"]
 

@@ -396,10 +396,12 @@ def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, r
 
 
 def stamp_summary(run_dir: str | os.PathLike, summary: Mapping) -> dict:
-    """``summary`` with the run's settings hash, to be written last: a folder is finished when
-    its summary carries the hash its marker records (:func:`finished_summary`)."""
+    """``summary`` with the run's settings hash and the library's version, to be written last: a
+    folder is finished when its summary carries the hash its marker records (:func:`finished_summary`)."""
+    from torchrl_simmetric import __version__  # the package imports this module
+
     marker = read_marker(run_dir) or {}
-    return {**summary, "settings_hash": marker.get("settings_hash")}
+    return {**summary, "settings_hash": marker.get("settings_hash"), "version": __version__}
 
 
 #: Keys a finished run's recorded config may differ in and still count as the same run.
