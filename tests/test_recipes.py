@@ -198,3 +198,17 @@ def test_reproduce_settings_are_checked_before_any_stage(tmp_path, change, phras
     with pytest.raises(ValueError, match=re.escape(phrase)):
         run_reproduce(tiny_reproduce_settings(tmp_path / "rep", **change))
     assert not (tmp_path / "rep").exists()
+
+
+def test_reproduce_gives_each_job_its_share_of_threads_unless_the_caller_set_them(capfd, monkeypatch):
+    """A job launched by reproduce sees OMP_NUM_THREADS = its share of the cores, or the caller's
+    own value when the caller set one (other work may share the cores)."""
+    from torchrl_simmetric.reproduce import _run
+
+    show = [sys.executable, "-c", "import os; print('threads', os.environ['OMP_NUM_THREADS'])"]
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    _run(show, threads=3)
+    assert "threads 3" in capfd.readouterr().out
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    _run(show, threads=3)
+    assert "threads 1" in capfd.readouterr().out

@@ -30,9 +30,10 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 def _run(cmd: list[str], threads: int | None = None) -> None:
     print("+ " + " ".join(cmd), flush=True)
     env = dict(os.environ)
-    if threads is not None:
+    if threads is not None and "OMP_NUM_THREADS" not in env:
         # Parallel jobs that each spin the default number of OpenMP threads oversubscribe the
-        # cores and slow every small tensor op down many times; give each job its share.
+        # cores and slow every small tensor op down many times; give each job its share. A
+        # caller's own OMP_NUM_THREADS wins (other work may share the cores).
         env["OMP_NUM_THREADS"] = str(threads)
     subprocess.run(cmd, check=True, env=env)
 
