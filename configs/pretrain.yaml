@@ -1,6 +1,6 @@
 # Pretrain the single-step encoder psi, then the multi-step encoder phi (paper Sec. 4, app. A.2).
 #   python recipes/pretrain.py [dataset=DATASET_DIR] out_dir=RUN_DIR
-# The default: Nav2D 20 x 20, psi until 97 % accurate, then objective=fidelity (500 phi steps); its time on
+# The default: Nav2D 20 x 20, psi 1,000 steps, then objective=fidelity (500 phi steps); its time on
 # the reference CPU is on the docs' pretraining page. preset=paper: the paper's settings and budget.
 # Every key and its default come from the settings dataclasses (pretrain_schema: torchrl_simmetric/schema.py,
 # torchrl_simmetric/pretrain/settings.py, where each says what it means and the paper's value);
