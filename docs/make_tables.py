@@ -27,6 +27,7 @@ TABLES = {
     DOCS / "results" / "fig2_cpu" / variant / "dqn": DOCS / "results" / "fig2_cpu" / variant / "table.txt"
     for variant in ("released", "defaults_0.2.0", "psi1k", "psirel", "defaults")
 }
+TABLES[DOCS / "results" / "point_mass_cpu" / "dqn"] = DOCS / "results" / "point_mass_cpu" / "table.txt"
 LOCALITY = {DOCS / "results" / "psi_locality": DOCS / "results" / "psi_locality" / "table.txt"}
 #: Fig. 2 tables of earlier presets, from the summarised results JSON their reproduce run wrote.
 SUMMARIES = {
@@ -123,7 +124,7 @@ FIG2_ROWS = (
     ),
     ("Fig. 2, Nav2D (`preset=cpu_1x1`)", "fig-2-nav2d", DOCS / "figures" / "results_cpu.json"),
     (
-        "Fig. 2, point mass (`preset=point_mass_cpu`)",
+        "Fig. 2, point mass (`preset=point_mass_cpu`, 0.2.0's defaults)",
         "fig-2-point-mass",
         DOCS / "figures" / "results_point_mass_cpu.json",
     ),

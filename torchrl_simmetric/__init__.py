@@ -4,7 +4,7 @@ from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.gym import register_gymnasium_envs
 from torchrl_simmetric.modules.io import load_encoder
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 register_gymnasium_envs()
 
