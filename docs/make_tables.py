@@ -230,15 +230,18 @@ DIFFERENCES = (
     ("defaults", "(e) row (c) + psi's forward term (`single_step.forward_coef=0.8`): the defaults from 0.3.0"),
 )
 FIG2_CPU = DOCS / "results" / "fig2_cpu"
-#: Rows whose DQN settings differ from row (b)'s: they cannot borrow its no-pretraining runs.
+#: Rows whose DQN settings differ from the defaults': they cannot borrow the no-pretraining runs.
 OWN_DQN_SETTINGS = ("released",)
+#: The row whose no-pretraining runs every other row shows (they do not depend on the pretraining):
+#: the first made with the fresh encoder seeded by the run (row (b)'s own were drawn before).
+NO_PRETRAINING_ROW = "defaults"
 #: Seeds per init a Fig. 2 verdict needs before it can change a default.
 DECIDING_SEEDS = 5
 
 
 def difference_table(folder: Path = FIG2_CPU) -> str:
-    """Fig. 2 on ``preset=cpu`` one difference at a time: the AUC of each init (a variant without
-    its own no-pretraining runs borrows the defaults', which do not depend on the pretraining, unless
+    """Fig. 2 on ``preset=cpu`` one difference at a time: the AUC of each init (every row shows the
+    no-pretraining runs of :data:`NO_PRETRAINING_ROW`, which do not depend on the pretraining, unless
     its DQN settings differ: :data:`OWN_DQN_SETTINGS`),
     the verdict, and psi's locality and phi's yardstick beside each row."""
     lines = [
@@ -247,20 +250,20 @@ def difference_table(folder: Path = FIG2_CPU) -> str:
         "psi far / near | phi worst \\|log2\\| | phi far / near (exact) | phi Fig. 4 (exact) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    borrowed = _auc(folder / "defaults_0.2.0" / "dqn")["none"]
+    borrowed = _auc(folder / NO_PRETRAINING_ROW / "dqn")["none"]
+    letter = next(label.split(" ")[0] for name, label in DIFFERENCES if name == NO_PRETRAINING_ROW)
     for name, label in DIFFERENCES:
         runs, summary = folder / name / "dqn", folder / name / "pretrain" / "summary.json"
         if runs.exists():
             auc = _auc(runs)
-            own_none = "none" in auc
             if name not in OWN_DQN_SETTINGS:
-                auc.setdefault("none", borrowed)
+                auc["none"] = borrowed
             cells = [
                 f"{auc[i][0]:.3f} +- {auc[i][1]:.3f} ({auc[i][2]})" if i in auc else "-"
                 for i in ("multi_step", "single_step", "none")
             ]
-            if not own_none and "none" in auc:
-                cells[2] += " (b)"
+            if name not in OWN_DQN_SETTINGS and name != NO_PRETRAINING_ROW:
+                cells[2] += f" {letter}"
             seeds = sorted(n for _, _, n in auc.values())
             verdict = fig2_verdict(auc)[0]
             if seeds[0] < DECIDING_SEEDS and not verdict.startswith("incomplete"):
@@ -368,7 +371,7 @@ def _lookup(data, key: str, source: str) -> float:
     value = data
     for part in key.split("."):
         try:
-            value = value[int(part)] if isinstance(value, list) else value[part]
+            value = value[int(part)] if isinstance(value, (list, tuple)) else value[part]
         except (KeyError, IndexError, ValueError, TypeError):
             why = f"{source} has no {key!r} (no {part!r} there): correct the key of its inline number"
             raise KeyError(why) from None

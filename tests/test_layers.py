@@ -12,6 +12,7 @@ LAYERS = {
     "checkpoint": 0,
     "folders": 0,
     "precision": 0,
+    "version": 0,
     "envs": 1,
     "gym": 2,
     "data": 2,

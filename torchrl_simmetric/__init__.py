@@ -3,8 +3,7 @@
 from torchrl_simmetric.envs import Nav2DEnv
 from torchrl_simmetric.gym import register_gymnasium_envs
 from torchrl_simmetric.modules.io import load_encoder
-
-__version__ = "0.3.0"
+from torchrl_simmetric.version import __version__
 
 register_gymnasium_envs()
 

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_simmetric.utils import atomic_write_json
+from torchrl_simmetric.version import __version__
 
 __all__ = [
     "EXTENDING",
@@ -398,8 +399,6 @@ def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, r
 def stamp_summary(run_dir: str | os.PathLike, summary: Mapping) -> dict:
     """``summary`` with the run's settings hash and the library's version, to be written last: a
     folder is finished when its summary carries the hash its marker records (:func:`finished_summary`)."""
-    from torchrl_simmetric import __version__  # the package imports this module
-
     marker = read_marker(run_dir) or {}
     return {**summary, "settings_hash": marker.get("settings_hash"), "version": __version__}
 
