@@ -123,11 +123,7 @@ FIG2_ROWS = (
         DOCS / "results" / "fig2_cpu" / "defaults" / "dqn",
     ),
     ("Fig. 2, Nav2D (`preset=cpu_1x1`)", "fig-2-nav2d", DOCS / "figures" / "results_cpu.json"),
-    (
-        "Fig. 2, point mass (`preset=point_mass_cpu`, 0.2.0's defaults)",
-        "fig-2-point-mass",
-        DOCS / "figures" / "results_point_mass_cpu.json",
-    ),
+    ("Fig. 2, point mass (`preset=point_mass_cpu`)", "fig-2-point-mass", DOCS / "results" / "point_mass_cpu" / "dqn"),
 )
 #: The default 20 x 20 pretraining run whose analysis gives the Fig. 3 / Fig. 4 / yardstick rows.
 PRETRAIN_RUN = DOCS / "figures" / "pretrain_summary.json"
