@@ -146,6 +146,11 @@ def _auc(source: Path) -> dict[str, tuple[float, float, int]]:
     return {init: (row["auc"][0], row["auc"][1], row["seeds"]) for init, row in table.items()}
 
 
+def _z(a: tuple, b: tuple) -> float:
+    """Standard errors of the difference by which AUC ``a`` = (mean, standard error, ...) is above ``b``."""
+    return (a[0] - b[0]) / max((a[1] ** 2 + b[1] ** 2) ** 0.5, 1e-12)
+
+
 def fig2_verdict(auc: dict[str, tuple[float, float, int]]) -> tuple[str, str]:
     """The verdict and the numbers of a Fig. 2 row: which init leads every other by
     :data:`LEADS_BY` standard errors of the difference (the paper: multi-step), if any. No verdict
@@ -158,8 +163,7 @@ def fig2_verdict(auc: dict[str, tuple[float, float, int]]) -> tuple[str, str]:
         why = f"no {', '.join(missing)} runs" if missing else "fewer than 2 seeds of an init"
         return f"incomplete ({why})", numbers
     lead, rest = order[0], order[1:]
-    m, se, _ = auc[lead]
-    z = {o: (m - auc[o][0]) / max((se**2 + auc[o][1] ** 2) ** 0.5, 1e-12) for o in rest}
+    z = {o: _z(auc[lead], auc[o]) for o in rest}
     closest = min(z, key=z.get)
     if z[closest] >= LEADS_BY:
         verdict = ("**reproduced**" if lead == "multi_step" else "**not reproduced**") + f": {NAMES[lead]} leads"
@@ -376,6 +380,10 @@ def _lookup(data, key: str, source: str) -> float:
     return value
 
 
+def _stats(values: list) -> dict:
+    return {"mean": sum(values) / len(values), "min": min(values), "max": max(values)}
+
+
 def inline_source(path: Path) -> dict:
     """What an inline number's FILE reads: a JSON file, or a folder of DQN runs as its Fig. 2 summary
     (per init: ``auc``, ``success_at_<steps>``, ... as in :func:`table`; ``greedy`` and ``wall_s``,
@@ -389,22 +397,15 @@ def inline_source(path: Path) -> dict:
         data = summarise(aggregate(runs, "success_rate"))
         for init, histories in runs.items():
             for name, key in (("greedy", "eval_success_rate"), ("wall_s", "wall_s")):
-                last = [h[-1][key] for h in histories]
-                data[init][name] = {"mean": sum(last) / len(last), "min": min(last), "max": max(last)}
+                data[init][name] = _stats([h[-1][key] for h in histories])
     else:
         data = json.loads(path.read_text())
     if isinstance(data, dict) and data and all(isinstance(row, dict) and "auc" in row for row in data.values()):
         data["lead"] = {
-            a: {
-                b: (ra["auc"][0] - rb["auc"][0]) / max((ra["auc"][1] ** 2 + rb["auc"][1] ** 2) ** 0.5, 1e-12)
-                for b, rb in data.items()
-                if b != a
-            }
-            for a, ra in list(data.items())
+            a: {b: _z(ra["auc"], rb["auc"]) for b, rb in data.items() if b != a} for a, ra in list(data.items())
         }
     if path.is_dir():  # every run of the folder: its seconds
-        seconds = [h[-1]["wall_s"] for histories in runs.values() for h in histories]
-        data["runs"] = {"wall_s": {"min": min(seconds), "max": max(seconds), "mean": sum(seconds) / len(seconds)}}
+        data["runs"] = {"wall_s": _stats([h[-1]["wall_s"] for histories in runs.values() for h in histories])}
     return data
 
 
