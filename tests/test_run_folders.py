@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import tiny_reproduce_settings
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
@@ -115,6 +116,18 @@ def test_a_resumed_run_is_unfinished_until_it_writes_its_summary(tmp_path):
     assert finished_summary(run, "dqn_her", more) is None  # interrupted here: reads as unfinished
     (run / "summary.json").write_text(json.dumps({"env_steps": 20, "config": more}))  # no hash: stale writer
     assert finished_summary(run, "dqn_her", more) is None
+
+
+def test_a_summary_records_the_thread_count_its_numbers_depend_on(tmp_path):
+    # float reductions are ordered by the number of threads: the count is part of what repeats a run
+    run = open_run_folder(tmp_path / "r", "dqn_her", {"gamma": 0.99}, resume=False)
+    before = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            assert stamp_summary(run, {"env_steps": 1})["threads"] == threads
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_a_new_run_is_refused_in_a_folder_that_holds_one(dqn_run):

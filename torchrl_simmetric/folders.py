@@ -34,6 +34,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from torchrl_simmetric.utils import atomic_write_json
 from torchrl_simmetric.version import __version__
 
@@ -397,10 +399,17 @@ def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, r
 
 
 def stamp_summary(run_dir: str | os.PathLike, summary: Mapping) -> dict:
-    """``summary`` with the run's settings hash and the library's version, to be written last: a
-    folder is finished when its summary carries the hash its marker records (:func:`finished_summary`)."""
+    """``summary`` with the run's settings hash, the library's version and the number of CPU threads
+    torch used, to be written last: a folder is finished when its summary carries the hash its marker
+    records (:func:`finished_summary`). A run repeats its numbers from its seed at the same thread
+    count; another count changes the order of float reductions and so the numbers."""
     marker = read_marker(run_dir) or {}
-    return {**summary, "settings_hash": marker.get("settings_hash"), "version": __version__}
+    return {
+        **summary,
+        "settings_hash": marker.get("settings_hash"),
+        "version": __version__,
+        "threads": torch.get_num_threads(),
+    }
 
 
 #: Keys a finished run's recorded config may differ in and still count as the same run.
