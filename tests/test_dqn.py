@@ -1,4 +1,5 @@
-"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity run (on 6 x 6)."""
+"""The DQN + HER loop: greedy evaluation, and the from-scratch sanity runs (8 x 8, and 6 x 6 for the
+released code's hindsight mode)."""
 
 import math
 
@@ -83,16 +84,17 @@ def test_greedy_success_rate_against_hand_computed_outcomes():
     assert down == expected
 
 
-def _train_on_empty_6x6(**overrides):
+def _train_on_empty(grid: dict, total_steps: int, eps_steps: int, **overrides):
     torch.manual_seed(0)
-    encoder = CoordConvEncoder((3, 6, 6), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
+    size = grid["grid_size"]
+    encoder = CoordConvEncoder((3, size, size), latent_dim=64, hidden_channels=(32, 32, 32, 64, 64))
     settings = dict(
-        env_kwargs=EMPTY_6x6,
-        total_steps=2000,
+        env_kwargs=grid,
+        total_steps=total_steps,
         num_envs=4,
         steps_per_batch=4,
         lr=1e-3,
-        eps_steps=500,
+        eps_steps=eps_steps,
         eval_every=500,
         warmup_steps=200,
         strategy="future",
@@ -102,12 +104,16 @@ def _train_on_empty_6x6(**overrides):
     return train_dqn_her(encoder, DQNSettings(**{**settings, **overrides}))
 
 
+def _train_on_empty_6x6(**overrides):
+    return _train_on_empty(EMPTY_6x6, total_steps=2000, eps_steps=500, **overrides)
+
+
 @pytest.mark.slow
-def test_dqn_her_from_scratch_solves_an_empty_6x6_grid():
-    # 6 x 6 and 2,000 steps (was 8 x 8 and 4,000: ~110 s of the suite): seeds 0-2 reached a greedy
-    # success rate of 1.00 / 0.96 / 1.00 (0.9-0.98 at 1,500 steps), AMD EPYC, 1 thread.
-    out = _train_on_empty_6x6()
-    assert out["env_steps"] >= 2000
+def test_dqn_her_from_scratch_solves_an_empty_8x8_grid():
+    # The sanity check at full strength (slow tier): 8 x 8, 4,000 env steps, epsilon annealed over
+    # 1,000; must be solved at the best and at the last greedy evaluation.
+    out = _train_on_empty(EMPTY_8x8, total_steps=4000, eps_steps=1000)
+    assert out["env_steps"] >= 4000
     assert out["best_eval_success_rate"] >= 0.9, out["history"]
     assert out["eval_success_rate"] >= 0.9, out["history"]
 
@@ -168,7 +174,7 @@ def test_the_released_loop_learns_from_the_first_transition():
 @pytest.mark.slow
 def test_dqn_her_with_stored_hindsight_copies_solves_an_empty_6x6_grid():
     # The released code's HER (one relabelled copy per episode) and epsilon schedule, learning
-    # from the first transition, on the same budget as the sampled-relabelling run above.
+    # from the first transition: an empty 6 x 6 grid, 2,000 env steps.
     out = _train_on_empty_6x6(her_mode="stored", eps_schedule="exponential", warmup_steps=0)
     assert out["best_eval_success_rate"] >= 0.9, out["history"]
 
