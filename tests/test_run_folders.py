@@ -3,6 +3,7 @@ another recipe's folder or other settings (naming each key with both values), an
 that marks the run finished only when it carries the hash its marker records."""
 
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,7 @@ import torchrl_simmetric
 from torchrl_simmetric.config import run_dqn_her_from_config
 from torchrl_simmetric.folders import (
     FolderError,
+    check_resume,
     finished_summary,
     open_run_folder,
     read_marker,
@@ -136,28 +138,47 @@ def test_a_new_run_is_refused_in_a_folder_that_holds_one(dqn_run):
         run_dqn_her_from_config(dqn_cfg(f"out_dir={out}"))
 
 
-def test_reproduce_rerun_with_other_pretrain_overrides_is_refused_before_any_stage(tmp_path):
-    def settings(overrides):
-        config = {"inits": ["none"], "seeds": [0], "pretrain_overrides": overrides, "seed": 0}
-        return tiny_reproduce_settings(
-            tmp_path / "rep",
-            pretrain_overrides=tuple(overrides),
-            config_yaml=OmegaConf.to_yaml(OmegaConf.create(config)),
-        )
+def pretrain_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("pretrain", overrides=list(overrides))
 
-    open_run_folder(
-        tmp_path / "rep",
-        "reproduce",
-        OmegaConf.to_container(
-            OmegaConf.create({"inits": ["none"], "seeds": [0], "pretrain_overrides": ["multi_step.steps=5"], "seed": 0})
-        ),
-        resume=False,
+
+@pytest.mark.slow
+def test_reproduce_judges_pretrain_overrides_by_the_settings_they_compose(tmp_path, capfd):
+    """The reproduce root accepts other pretraining override strings; its pretraining folder
+    refuses those that compose other settings (before it writes anything) and accepts another
+    spelling of the same settings."""
+    root, pretrain_dir = tmp_path / "rep", tmp_path / "rep" / "pretrain"
+
+    def reproduce_config(overrides):
+        return {"inits": ["none"], "seeds": [0], "pretrain_overrides": list(overrides), "seed": 0}
+
+    def stage_settings(overrides):  # what reproduce's pretraining stage composes
+        cfg = pretrain_cfg("seed=0", f"out_dir={pretrain_dir}", "resume=true", "progress=false", *overrides)
+        return run_settings(OmegaConf.to_container(cfg, resolve=True))
+
+    open_run_folder(root, "reproduce", reproduce_config(["multi_step.steps=5"]), resume=False)
+    cfg = pretrain_cfg("seed=0", f"out_dir={pretrain_dir}", "resume=false", "progress=false", "multi_step.steps=5")
+    open_run_folder(pretrain_dir, "pretrain", OmegaConf.to_container(cfg, resolve=True), resume=False)
+    (pretrain_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    before = snapshot(root)
+
+    gamma = cfg.multi_step.gamma  # the default, spelled out: the same settings
+    same = ["multi_step.steps=5", f"multi_step.gamma={gamma}"]
+    open_run_folder(root, "reproduce", reproduce_config(same), resume=True)
+    check_resume(pretrain_dir, "pretrain", stage_settings(same))
+
+    other = ["multi_step.steps=5", "multi_step.gamma=0.5"]
+    settings = tiny_reproduce_settings(
+        root, pretrain_overrides=tuple(other), config_yaml=OmegaConf.to_yaml(OmegaConf.create(reproduce_config(other)))
     )
-    with pytest.raises(
-        FolderError, match=r"pretrain_overrides: \['multi_step.steps=5'\] there, \['multi_step.gamma=0.5'\] now"
-    ):
-        run_reproduce(settings(["multi_step.gamma=0.5"]))
-    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == [".torchrl_simmetric.json"]
+    with pytest.raises(subprocess.CalledProcessError):
+        run_reproduce(settings)
+    assert f"multi_step.gamma: {gamma!r} there, 0.5 now" in capfd.readouterr().err
+    after = snapshot(root)
+    assert after.keys() == before.keys() and all(
+        after[k] == before[k] for k in before if k != ".torchrl_simmetric.json"
+    )
 
 
 @pytest.mark.slow

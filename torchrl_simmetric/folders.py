@@ -242,6 +242,9 @@ EXTENDING = (
     "inits",
     "n_jobs",
     "launcher",
+    # reproduce's pretraining overrides: its pretraining folder compares the settings they
+    # compose to, so other strings that compose the same run are not refused for their spelling.
+    "pretrain_overrides",
 )
 
 

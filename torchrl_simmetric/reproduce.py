@@ -71,14 +71,14 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
     check_reproduce(s)
     root = s.out_dir
     # A rerun continues the same comparison: the folder must hold one with the same settings
-    # (more seeds or inits extend it).
+    # (more seeds or inits extend it; the pretraining stage checks its own, composed, settings).
     open_run_folder(root, "reproduce", yaml.safe_load(s.config_yaml), resume=True)
-    atomic_write_text(root / "config.yaml", s.config_yaml)
     common = list(s.common)
     pretrain_dir = root / "pretrain"
 
     # 1-2. Data and the two encoders. Always run: pretrain.py checks a finished folder against
-    # these settings (refusing other ones) and returns at once when it holds this run.
+    # the settings these overrides compose (refusing other ones before it writes anything) and
+    # returns at once when it holds this run.
     _run(
         [
             sys.executable,
@@ -91,6 +91,8 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
             *s.pretrain_overrides,
         ]
     )
+
+    atomic_write_text(root / "config.yaml", s.config_yaml)
 
     # 3. DQN+HER for every init x seed, one Hydra multirun (resume=true: rerunning the command
     # continues killed runs from their checkpoints and only re-summarises finished ones).
