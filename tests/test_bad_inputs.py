@@ -11,7 +11,11 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage
 
-from torchrl_simmetric.config import dqn_settings_from_config, pretrain_settings_from_config
+from torchrl_simmetric.config import (
+    dqn_settings_from_config,
+    pretrain_settings_from_config,
+    reproduce_settings_from_config,
+)
 from torchrl_simmetric.data import CollectionSettings, DatasetError, collect_dataset, load_dataset
 from torchrl_simmetric.data.her import GoalReplayBuffer
 from torchrl_simmetric.dqn import DQNSettings
@@ -321,6 +325,8 @@ CONFIG_CASES = [
     ("pretrain", "single_step.steps=many", "single_step.steps must be an integer, got 'many'"),
     ("pretrain", "log_every=-1", "log_every must be an integer >= 0"),
     ("pretrain", "seed=-1", "seed must be an integer >= 0"),
+    ("reproduce", "pretrain_per_seed=maybe", "pretrain_per_seed must be true or false, got 'maybe'"),
+    ("reproduce", "n_jobs=two", "n_jobs must be an integer, got 'two'"),
 ]
 
 
@@ -328,7 +334,11 @@ CONFIG_CASES = [
 def test_config_values(recipe, override, phrase):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose(recipe, overrides=[override])
-    read = dqn_settings_from_config if recipe == "dqn_her" else pretrain_settings_from_config
+    read = {
+        "dqn_her": dqn_settings_from_config,
+        "pretrain": pretrain_settings_from_config,
+        "reproduce": lambda cfg: reproduce_settings_from_config(cfg, "default"),
+    }[recipe]
     with pytest.raises(ValueError, match=_re(phrase)):
         read(cfg)
 

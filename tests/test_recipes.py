@@ -7,7 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
+from torchrl_simmetric import load_encoder
 from torchrl_simmetric.config import list_override
 from torchrl_simmetric.data import load_dataset
 
@@ -68,7 +70,10 @@ TINY_PRETRAIN = [
 
 
 @pytest.mark.slow
-def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
+def test_reproduce_runs_end_to_end_on_a_tiny_problem_with_a_pretraining_per_seed(tmp_path):
+    """Every stage, with pretrain_per_seed=true: each DQN seed's pretrained inits load the
+    encoders of a pretraining run with that seed (the shared pretraining runs in the other
+    reproduce tests)."""
     out = tmp_path / "rep"
     dqn = ["total_steps=80", "warmup_steps=20", "eval.every=40", "eval.episodes=4"]
     proc = run_recipe(
@@ -76,17 +81,26 @@ def test_reproduce_runs_end_to_end_on_a_tiny_problem(tmp_path):
         f"out_dir={out}",
         "seeds=[0,1]",
         "n_jobs=2",
+        "pretrain_per_seed=true",
         *TINY_NAV2D,
         list_override("pretrain_overrides", TINY_PRETRAIN),
         list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for name in ("figure2.png", "results.md", "results.json", "pretrain/multi_step_encoder.pt"):
+    for name in ("figure2.png", "results.md", "results.json", "pretrain_0/multi_step_encoder.pt"):
         assert (out / name).exists(), name
+    assert not (out / "pretrain").exists()
     runs = sorted(p.name for p in (out / "dqn").iterdir())
     assert runs == ["multi_step_0", "multi_step_1", "none_0", "none_1", "single_step_0", "single_step_1"]
     results = json.loads((out / "results.json").read_text())
     assert set(results) == {"multi_step", "single_step", "none"} and results["none"]["seeds"] == 2
+    for seed in (0, 1):
+        assert json.loads((out / f"pretrain_{seed}" / "summary.json").read_text())["config"]["seed"] == seed
+        summary = json.loads((out / "dqn" / f"multi_step_{seed}" / "summary.json").read_text())
+        assert Path(summary["encoder_path"]) == out / f"pretrain_{seed}"
+    phi = [load_encoder(out / f"pretrain_{seed}", "multi_step") for seed in (0, 1)]
+    weights = [torch.cat([p.detach().flatten() for p in encoder.parameters()]) for encoder in phi]
+    assert weights[0].shape == weights[1].shape and not torch.equal(*weights)  # two pretrainings
 
 
 @pytest.mark.slow

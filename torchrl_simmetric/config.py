@@ -42,6 +42,14 @@ __all__ = [
 _ENV_META_KEYS = ("name", "dataset_epsilon")
 
 
+def _flag(cfg: DictConfig, key: str) -> bool:
+    """``cfg``'s ``key`` as a bool, or a ``ValueError`` that names the key and the value given."""
+    value = OmegaConf.select(cfg, key)
+    if not isinstance(value, bool):
+        raise ValueError(f"{key} must be true or false, got {value!r} (e.g. {key}=true).")
+    return value
+
+
 def _typed(cfg: DictConfig, key: str, kind: type, prefix: str = ""):
     """``cfg``'s ``key`` as ``kind`` (int or float), or a ``ValueError`` that names the key (as
     the command line spells it: ``prefix + key``) and the value given."""
@@ -294,6 +302,7 @@ class ReproduceSettings:
     pretrain_overrides: tuple[str, ...]
     dqn_overrides: tuple[str, ...]
     config_yaml: str  # the resolved config, recorded in out_dir
+    pretrain_per_seed: bool = False  # a pretraining run per DQN seed (pretrain_<seed>/), not one shared
 
 
 def reproduce_settings_from_config(cfg: DictConfig, preset: str) -> ReproduceSettings:
@@ -314,4 +323,5 @@ def reproduce_settings_from_config(cfg: DictConfig, preset: str) -> ReproduceSet
         pretrain_overrides=tuple(str(o) for o in cfg.pretrain_overrides),
         dqn_overrides=tuple(str(o) for o in cfg.dqn_overrides),
         config_yaml=OmegaConf.to_yaml(cfg, resolve=True),
+        pretrain_per_seed=_flag(cfg, "pretrain_per_seed"),
     )

@@ -74,23 +74,26 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
     # (more seeds or inits extend it; the pretraining stage checks its own, composed, settings).
     open_run_folder(root, "reproduce", yaml.safe_load(s.config_yaml), resume=True)
     common = list(s.common)
-    pretrain_dir = root / "pretrain"
 
-    # 1-2. Data and the two encoders. Always run: pretrain.py checks a finished folder against
-    # the settings these overrides compose (refusing other ones before it writes anything) and
-    # returns at once when it holds this run.
-    _run(
-        [
-            sys.executable,
-            str(RECIPES / "pretrain.py"),
-            *common,
-            f"seed={s.seed}",
-            f"out_dir={pretrain_dir}",
-            f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
-            f"progress={str(s.progress).lower()}",
-            *s.pretrain_overrides,
-        ]
-    )
+    # 1-2. Data and the two encoders: one pretraining, or one per DQN seed. Always run:
+    # pretrain.py checks a finished folder against the settings these overrides compose
+    # (refusing other ones before it writes anything) and returns at once when it holds this run.
+    for seed in s.seeds if s.pretrain_per_seed else (s.seed,):
+        pretrain_dir = root / (f"pretrain_{seed}" if s.pretrain_per_seed else "pretrain")
+        _run(
+            [
+                sys.executable,
+                str(RECIPES / "pretrain.py"),
+                *common,
+                f"seed={seed}",
+                f"out_dir={pretrain_dir}",
+                f"resume={str((pretrain_dir / 'config.yaml').exists()).lower()}",
+                f"progress={str(s.progress).lower()}",
+                *s.pretrain_overrides,
+            ]
+        )
+    # each DQN run's encoders: Hydra resolves ${seed} to the run's seed
+    encoder_path = f"{root}/pretrain_${{seed}}" if s.pretrain_per_seed else str(root / "pretrain")
 
     atomic_write_text(root / "config.yaml", s.config_yaml)
 
@@ -113,7 +116,7 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
             *common,
             f"init={inits}",
             f"seed={seeds}",
-            f"encoder_path={pretrain_dir}",
+            f"encoder_path={encoder_path}",
             f"out_dir={sweep}/${{init}}_${{seed}}",
             "resume=true",
             "progress=false",
@@ -125,7 +128,8 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)
     curves = aggregate(runs, "success_rate")
-    plot_figure2(curves, root / "figure2.png", title=f"{s.env_name} ({s.preset} preset)")
+    per_seed = ", a pretraining per seed" if s.pretrain_per_seed else ""
+    plot_figure2(curves, root / "figure2.png", title=f"{s.env_name} ({s.preset} preset{per_seed})")
     table = summarise(curves)
     markdown = results_table(table)
     atomic_write_text(root / "results.md", markdown + "\n")

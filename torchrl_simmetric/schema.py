@@ -65,7 +65,10 @@ REPRODUCE_DEFAULTS: dict[str, Any] = {
     "launcher": "joblib",
     "pretrain_overrides": [],  # extra overrides for recipes/pretrain.py
     "dqn_overrides": [],  # extra overrides for recipes/dqn_her.py
-    "seed": 0,  # of the pretraining run
+    "seed": 0,  # of the pretraining run (unused with pretrain_per_seed)
+    # true: each DQN seed's pretrained inits start from a pretraining of their own with that seed
+    # (pretrain_<seed>/), so that the seeds vary the pretraining too; false: one, shared (pretrain/)
+    "pretrain_per_seed": False,
 }
 
 #: The pretraining recipe's analysis of its encoders (``pretrain.analysis``): lighter than the
