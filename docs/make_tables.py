@@ -28,6 +28,8 @@ TABLES = {
     for variant in ("released", "defaults_0.2.0", "psi1k", "psirel", "defaults")
 }
 TABLES[DOCS / "results" / "point_mass_cpu" / "dqn"] = DOCS / "results" / "point_mass_cpu" / "table.txt"
+DISTRACTOR_FIG2 = DOCS / "results" / "distractors" / "cpu_k2_fig2"
+TABLES[DISTRACTOR_FIG2 / "dqn"] = DISTRACTOR_FIG2 / "table.txt"
 LOCALITY = {DOCS / "results" / "psi_locality": DOCS / "results" / "psi_locality" / "table.txt"}
 #: Fig. 2 tables of earlier presets, from the summarised results JSON their reproduce run wrote.
 SUMMARIES = {
@@ -126,6 +128,7 @@ FIG2_ROWS = (
     ),
     ("Fig. 2, Nav2D (`preset=cpu_1x1`)", "fig-2-nav2d", DOCS / "figures" / "results_cpu.json"),
     ("Fig. 2, point mass (`preset=point_mass_cpu`)", "fig-2-point-mass", DOCS / "results" / "point_mass_cpu" / "dqn"),
+    ("Fig. 2, Nav2D with two distractors (`preset=cpu env.distractors=2`)", "fig-2-distractors", DISTRACTOR_FIG2 / "dqn"),
 )
 #: The default 20 x 20 pretraining run whose analysis gives the Fig. 3 / Fig. 4 / yardstick rows.
 PRETRAIN_RUN = DOCS / "figures" / "pretrain_summary.json"
