@@ -165,7 +165,7 @@ def fig2_verdict(auc: dict[str, tuple[float, float, int]]) -> tuple[str, str]:
     numbers = "AUC " + ", ".join(f"{NAMES[i]} {auc[i][0]:.3f} +- {auc[i][1]:.3f}" for i in order)
     missing = [NAMES[i] for i in FIG2_INITS if i not in auc]
     if missing or min(n for _, _, n in auc.values()) < 2:
-        why = f"no {', '.join(missing)} runs" if missing else "fewer than 2 seeds of an init"
+        why = f"{', '.join(missing)}: no runs yet" if missing else "fewer than 2 seeds of an init"
         return f"incomplete ({why})", numbers
     lead, rest = order[0], order[1:]
     z = {o: _z(auc[lead], auc[o]) for o in rest}
