@@ -128,7 +128,11 @@ FIG2_ROWS = (
     ),
     ("Fig. 2, Nav2D (`preset=cpu_1x1`)", "fig-2-nav2d", DOCS / "figures" / "results_cpu.json"),
     ("Fig. 2, point mass (`preset=point_mass_cpu`)", "fig-2-point-mass", DOCS / "results" / "point_mass_cpu" / "dqn"),
-    ("Fig. 2, Nav2D with two distractors (`preset=cpu env.distractors=2`)", "fig-2-distractors", DISTRACTOR_FIG2 / "dqn"),
+    (
+        "Fig. 2, Nav2D with two distractors (`preset=cpu env.distractors=2`)",
+        "fig-2-distractors",
+        DISTRACTOR_FIG2 / "dqn",
+    ),
 )
 #: The default 20 x 20 pretraining run whose analysis gives the Fig. 3 / Fig. 4 / yardstick rows.
 PRETRAIN_RUN = DOCS / "figures" / "pretrain_summary.json"

@@ -112,7 +112,8 @@ def test_a_fig2_verdict_follows_from_the_aucs():
     other = {**lead, "single_step": (0.7, se, 5)}
     assert fig2_verdict(other)[0] == "**not reproduced**: single-step leads"
     assert fig2_verdict({**lead, "none": (0.3, 0.0, 1)})[0].startswith("incomplete")
-    assert fig2_verdict({k: v for k, v in lead.items() if k != "single_step"})[0] == "incomplete (single-step: no runs yet)"
+    no_single = {k: v for k, v in lead.items() if k != "single_step"}
+    assert fig2_verdict(no_single)[0] == "incomplete (single-step: no runs yet)"
 
 
 def test_an_inline_number_is_rewritten_from_its_json(tmp_path):
