@@ -226,3 +226,15 @@ def test_reproduce_gives_each_job_its_share_of_threads_unless_the_caller_set_the
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     _run(show, threads=3)
     assert "threads 1" in capfd.readouterr().out
+
+
+def test_the_figure_title_says_what_sets_the_comparison_apart(tmp_path):
+    from conftest import tiny_reproduce_settings
+
+    from torchrl_simmetric.reproduce import figure_title
+
+    plain = ("preset=cpu", "env.distractors=0", "env.distractor_noise=0.0")
+    assert figure_title(tiny_reproduce_settings(tmp_path, preset="cpu", common=plain)) == "nav2d (cpu preset)"
+    moving = ("preset=cpu", "env.distractors=2", "env.distractor_noise=0.05")
+    settings = tiny_reproduce_settings(tmp_path, preset="cpu", common=moving, pretrain_per_seed=True)
+    assert figure_title(settings) == "nav2d (cpu preset, 2 distractors, noise 0.05, a pretraining per seed)"

@@ -64,6 +64,21 @@ def check_reproduce(settings: ReproduceSettings) -> None:
         )
 
 
+def figure_title(settings: ReproduceSettings) -> str:
+    """Fig. 2's title: the env, the preset and what sets the comparison apart (distractors, a
+    pretraining per seed)."""
+    notes = [f"{settings.preset} preset"]
+    for override in settings.common:
+        key, _, value = override.partition("=")
+        if key == "env.distractors" and value not in ("0", ""):
+            notes.append(f"{value} distractors")
+        if key == "env.distractor_noise" and value not in ("0", "0.0", ""):
+            notes.append(f"noise {value}")
+    if settings.pretrain_per_seed:
+        notes.append("a pretraining per seed")
+    return f"{settings.env_name} ({', '.join(notes)})"
+
+
 def run_reproduce(settings: ReproduceSettings) -> dict:
     """Pretraining, the DQN multirun over inits x seeds, then Fig. 2 and the tables, into
     ``settings.out_dir``; returns the table (per init: AUC, final success, their standard errors)."""
@@ -128,8 +143,7 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
     # 4. Figure 2 and the tables.
     runs = load_histories(sweep)
     curves = aggregate(runs, "success_rate")
-    per_seed = ", a pretraining per seed" if s.pretrain_per_seed else ""
-    plot_figure2(curves, root / "figure2.png", title=f"{s.env_name} ({s.preset} preset{per_seed})")
+    plot_figure2(curves, root / "figure2.png", title=figure_title(s))
     table = summarise(curves)
     markdown = results_table(table)
     atomic_write_text(root / "results.md", markdown + "\n")
