@@ -8,6 +8,11 @@ from collections import deque
 # MuJoCo picks its OpenGL backend when imported: headless EGL, for the camera test (which is
 # skipped where no context can be made).
 os.environ.setdefault("MUJOCO_GL", "egl")
+# Under pytest-xdist each worker gets its share of the cores (torch reads this when first
+# imported, and the recipes the tests start inherit it), so that the workers do not oversubscribe.
+if os.environ.get("PYTEST_XDIST_WORKER") and "OMP_NUM_THREADS" not in os.environ:
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    os.environ["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
 
 import numpy as np
 import pytest

@@ -166,7 +166,8 @@ def test_collect_recipe_overwrite_of_the_working_directory_deletes_nothing(tmp_p
 @pytest.mark.slow
 def test_reproduce_runs_through_the_submitit_local_launcher(tmp_path):
     """The cluster path (launcher=submitit_slurm) with jobs as local processes: the same code,
-    hydra-submitit-launcher's submitit_local."""
+    hydra-submitit-launcher's submitit_local. With inits=[none] alone no encoder is read, so
+    the pretraining stage is skipped."""
     out = tmp_path / "rep_sub"
     dqn = ["total_steps=40", "warmup_steps=20", "eval.every=40", "eval.episodes=2"]
     proc = run_recipe(
@@ -180,6 +181,7 @@ def test_reproduce_runs_through_the_submitit_local_launcher(tmp_path):
         list_override("dqn_overrides", dqn),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "recipes/pretrain.py" not in proc.stdout + proc.stderr and not (out / "pretrain").exists()
     assert "Submitit 'local' sweep" in proc.stdout + proc.stderr
     assert sorted(p.name for p in (out / "dqn").iterdir()) == ["none_0"]
     assert json.loads((out / "dqn" / "none_0" / "summary.json").read_text())["env_steps"] >= 40

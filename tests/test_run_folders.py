@@ -151,7 +151,7 @@ def test_reproduce_judges_pretrain_overrides_by_the_settings_they_compose(tmp_pa
     root, pretrain_dir = tmp_path / "rep", tmp_path / "rep" / "pretrain"
 
     def reproduce_config(overrides):
-        return {"inits": ["none"], "seeds": [0], "pretrain_overrides": list(overrides), "seed": 0}
+        return {"inits": ["multi_step"], "seeds": [0], "pretrain_overrides": list(overrides), "seed": 0}
 
     def stage_settings(overrides):  # what reproduce's pretraining stage composes
         cfg = pretrain_cfg("seed=0", f"out_dir={pretrain_dir}", "resume=true", "progress=false", *overrides)
@@ -169,8 +169,9 @@ def test_reproduce_judges_pretrain_overrides_by_the_settings_they_compose(tmp_pa
     check_resume(pretrain_dir, "pretrain", stage_settings(same))
 
     other = ["multi_step.steps=5", "multi_step.gamma=0.5"]
-    settings = tiny_reproduce_settings(
-        root, pretrain_overrides=tuple(other), config_yaml=OmegaConf.to_yaml(OmegaConf.create(reproduce_config(other)))
+    config_yaml = OmegaConf.to_yaml(OmegaConf.create(reproduce_config(other)))
+    settings = tiny_reproduce_settings(  # an init that reads an encoder: the pretraining stage runs
+        root, inits=("multi_step",), pretrain_overrides=tuple(other), config_yaml=config_yaml
     )
     with pytest.raises(subprocess.CalledProcessError):
         run_reproduce(settings)

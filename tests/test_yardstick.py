@@ -143,7 +143,7 @@ def test_cli_writes_the_yardstick(tmp_path, capsys):
     assert len(record["ratio"]) == 8 and record["ratio"][0] > 0 and record["worst_abs_log2"] >= 0
     assert sum(record["num_cells"]) + sum(record["excluded"]) <= 2 * 8
     assert len(record["per_state"]["phi_rel"]) == 2 and record["gamma"] == 0.75
-    assert record["table"].count("\n") == 9 and record["seconds"] > 0
+    assert record["table"].count("\n") == 9 and record["seconds"] >= 0  # rounded to 0.1 s: 0.0 on a fast CPU
     assert "worst |log2(phi/exact)|" in capsys.readouterr().out
 
 

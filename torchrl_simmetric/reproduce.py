@@ -93,7 +93,9 @@ def run_reproduce(settings: ReproduceSettings) -> dict:
     # 1-2. Data and the two encoders: one pretraining, or one per DQN seed. Always run:
     # pretrain.py checks a finished folder against the settings these overrides compose
     # (refusing other ones before it writes anything) and returns at once when it holds this run.
-    for seed in s.seeds if s.pretrain_per_seed else (s.seed,):
+    # Only a comparison of fresh encoders alone (inits=[none]) skips it: no run reads an encoder.
+    pretrained = any(init != "none" for init in s.inits)
+    for seed in (s.seeds if s.pretrain_per_seed else (s.seed,)) if pretrained else ():
         pretrain_dir = root / (f"pretrain_{seed}" if s.pretrain_per_seed else "pretrain")
         _run(
             [

@@ -158,7 +158,12 @@ def collect_dataset(
     env_name, env_kwargs, num_transitions = s.env_name, dict(s.env_kwargs), s.num_transitions
     codec = _codec(env_name, env_kwargs)
     num_envs = min(s.num_envs, num_transitions)
-    steps_per_batch = max(1, s.frames_per_batch // num_envs)
+    # A dataset smaller than one collector batch takes one batch of just enough steps (every env
+    # contributes, and none is stepped for frames that would be thrown away).
+    if num_transitions < s.frames_per_batch:
+        steps_per_batch = -(-num_transitions // num_envs)
+    else:
+        steps_per_batch = max(1, s.frames_per_batch // num_envs)
     frames_per_batch = steps_per_batch * num_envs
     torch.manual_seed(seed)
     env = codec.make_env(batch_size=(num_envs,), device=device, seed=seed)
