@@ -25,7 +25,7 @@ import config_reference  # noqa: E402 (docs/config_reference.py, beside this scr
 DOCS = Path(__file__).resolve().parent
 TABLES = {
     DOCS / "results" / "fig2_cpu" / variant / "dqn": DOCS / "results" / "fig2_cpu" / variant / "table.txt"
-    for variant in ("released", "defaults_0.2.0", "psi1k", "psirel", "defaults")
+    for variant in ("released", "defaults_0.2.0", "psi1k", "psirel", "defaults", "psipair", "psilrinit")
 }
 TABLES[DOCS / "results" / "point_mass_cpu" / "dqn"] = DOCS / "results" / "point_mass_cpu" / "table.txt"
 DISTRACTOR_FIG2 = DOCS / "results" / "distractors" / "cpu_k2_fig2"
@@ -237,6 +237,8 @@ DIFFERENCES = (
     ("psi1k", "(c) psi 1,000 steps, no early stop (`single_step.steps=1000 single_step.stop_accuracy=null`)"),
     ("psirel", "(d) psi by the released loss, 1,000 steps (forward term 0.8, [z, z'], lr 2e-4, torch init)"),
     ("defaults", "(e) row (c) + psi's forward term (`single_step.forward_coef=0.8`): the defaults from 0.3.0"),
+    ("psipair", "(f) row (e) + the released inverse model's input [z, z'] (`single_step.head_inputs=pair`)"),
+    ("psilrinit", "(g) row (e) + the released lr and init (`single_step.lr=2e-4 encoder.init=torch`)"),
 )
 FIG2_CPU = DOCS / "results" / "fig2_cpu"
 #: Rows whose DQN settings differ from the defaults': they cannot borrow the no-pretraining runs.
