@@ -3,6 +3,7 @@ another recipe's folder or other settings (naming each key with both values), an
 that marks the run finished only when it carries the hash its marker records."""
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -130,6 +131,17 @@ def test_a_summary_records_the_thread_count_its_numbers_depend_on(tmp_path):
             assert stamp_summary(run, {"env_steps": 1})["threads"] == threads
     finally:
         torch.set_num_threads(before)
+
+
+def test_a_summary_names_the_cpu_it_was_measured_on(tmp_path):
+    run = open_run_folder(tmp_path / "r", "dqn_her", {"gamma": 0.99}, resume=False)
+    cpu = stamp_summary(run, {"env_steps": 1})["cpu"]
+    with open("/proc/cpuinfo") as f:  # read here independently: the first model name and flags
+        lines = [line.split(":", 1) for line in f if ":" in line]
+    name = next(v.strip() for k, v in lines if k.strip() == "model name")
+    flags = next(v.split() for k, v in lines if k.strip() == "flags")
+    assert cpu.startswith(f"{name} ({len(os.sched_getaffinity(0))} cores; ")
+    assert ("avx512_bf16" in cpu) == ("avx512_bf16" in flags) and ("avx2" in cpu) == ("avx2" in flags)
 
 
 def test_a_new_run_is_refused_in_a_folder_that_holds_one(dqn_run):

@@ -36,7 +36,7 @@ from typing import Any
 
 import torch
 
-from torchrl_simmetric.utils import atomic_write_json
+from torchrl_simmetric.utils import atomic_write_json, cpu_description
 from torchrl_simmetric.version import __version__
 
 __all__ = [
@@ -402,15 +402,18 @@ def open_run_folder(run_dir: str | os.PathLike, kind: str, config: Mapping, *, r
 
 
 def stamp_summary(run_dir: str | os.PathLike, summary: Mapping) -> dict:
-    """``summary`` with the run's settings hash, the library's version and the number of CPU threads
-    torch used, to be written last: a folder is finished when its summary carries the hash its marker
-    records (:func:`finished_summary`). A run repeats its numbers from its seed at the same thread
-    count; another count changes the order of float reductions and so the numbers."""
+    """``summary`` with the run's settings hash, the library's version, the CPU
+    (:func:`~torchrl_simmetric.utils.cpu_description`) and the number of CPU threads torch used,
+    to be written last: a folder is finished when its summary carries the hash its marker records
+    (:func:`finished_summary`). A run repeats its numbers from its seed at the same thread count
+    and CPU; another count changes the order of float reductions and so the numbers, and another
+    CPU may select kernels that round differently."""
     marker = read_marker(run_dir) or {}
     return {
         **summary,
         "settings_hash": marker.get("settings_hash"),
         "version": __version__,
+        "cpu": cpu_description(),
         "threads": torch.get_num_threads(),
     }
 

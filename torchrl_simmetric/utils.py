@@ -1,4 +1,5 @@
-"""Small shared helpers: atomic file writes, and torch files that carry a content hash."""
+"""Small shared helpers: atomic file writes, torch files that carry a content hash, and the name
+of the CPU a record was measured on."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import hashlib
 import io
 import json
 import os
+import platform
 from pathlib import Path
 
 import torch
@@ -13,6 +15,8 @@ import torch
 __all__ = [
     "ArtifactError",
     "check_int",
+    "cpu_description",
+    "cpu_model",
     "atomic_save",
     "atomic_write_json",
     "atomic_write_text",
@@ -101,3 +105,37 @@ def check_int(name: str, value, *, minimum: int) -> None:
     """Refuse a setting that is not an integer >= ``minimum``, naming it."""
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}.")
+
+
+def cpu_model() -> str:
+    """The CPU's model name: the first ``model name`` line of /proc/cpuinfo, else
+    :func:`platform.processor`, else ``"unknown"``."""
+    return _cpuinfo_line("model name") or platform.processor() or "unknown"
+
+
+#: The instruction sets that decide this library's speed on a CPU (and, through the kernels
+#: they select, the float round-off of its results).
+CPU_FEATURES = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
+
+
+def cpu_description() -> str:
+    """The CPU a record was measured on, e.g. ``"AMD EPYC (2 cores; avx2 avx512f avx512_bf16)"``:
+    its model name, the cores this process may use and which of :data:`CPU_FEATURES` it has. Run
+    summaries and benchmark records carry it, since every time (and, through float round-off,
+    every result) depends on the machine; two CPUs may share a model name but not these flags."""
+    flags = set((_cpuinfo_line("flags") or "").split())
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    features = " ".join(f for f in CPU_FEATURES if f in flags) or "flags unknown"
+    return f"{cpu_model()} ({cores} cores; {features})"
+
+
+def _cpuinfo_line(key: str) -> str | None:
+    """The value of the first ``key`` line of /proc/cpuinfo, or None (no such line or file)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.partition(":")[0].strip() == key:
+                    return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return None
