@@ -1,6 +1,6 @@
 """Expert-dataset collection: transitions/s, bytes per stored transition, peak RSS.
 
-    python benchmarks/bench_collect.py [--num-transitions 1000000] [--out DIR]
+    python benchmarks/bench_collect.py [--num-transitions 1000000] [--out DIR] [--json PATH]
 
 The collection runs in a fresh child process so that its peak resident memory is its own.
 """
@@ -14,6 +14,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from record import add_json_option, write_record
 
 CHILD = """
 import sys, time, json, resource
@@ -31,6 +33,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--num-transitions", type=int, default=1_000_000)
     parser.add_argument("--out", default=None, help="dataset folder (default: a temporary one)")
+    add_json_option(parser)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "nav2d"
@@ -50,6 +53,19 @@ def main() -> None:
         print(f"process time          : {process_wall:.1f} s  (with interpreter start and imports)")
         print(f"bytes on disk         : {meta['bytes_on_disk']:,}  ({meta['bytes_on_disk'] / n:.1f} bytes/transition)")
         print(f"peak RSS (collector)  : {result['peak_rss_kb'] / 1024:,.0f} MiB")
+    figures = {
+        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "transitions": n,
+        "episodes": meta["num_episodes"],
+        "collection_s": result["wall_s"],
+        "transitions_per_s": n / result["wall_s"],
+        "process_s": process_wall,
+        "bytes_on_disk": meta["bytes_on_disk"],
+        "bytes_per_transition": meta["bytes_on_disk"] / n,
+        "peak_rss_mib": result["peak_rss_kb"] / 1024,
+    }
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":

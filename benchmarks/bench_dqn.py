@@ -2,10 +2,10 @@
 time spent outside the Q-network's forward and backward passes (target < 30 %), and where the
 rest goes. float32 and bf16 autocast (encoder only) are measured side by side in one run, on
 the problems of the two presets (read from ``configs/``): ``paper`` (the recipe's default
-Nav2D, 20x20 with 15 obstacles) and ``cpu`` (10x10 with 5 obstacles).
+Nav2D, 20x20 with 15 obstacles) and ``cpu`` (10x10 with four 2x2 obstacles).
 
-    python benchmarks/bench_dqn.py [--steps 500] [--problem paper cpu] [--num-envs 1 4]
-    python benchmarks/bench_dqn.py --update-flops [--seeds 5] [--problem cpu]
+    python benchmarks/bench_dqn.py [--steps 500] [--problem paper cpu] [--num-envs 1 4] [--json PATH]
+    python benchmarks/bench_dqn.py --update-flops [--seeds 5] [--problem cpu] [--json PATH]
 
 ``--update-flops`` measures one gradient update alone (DQNLoss forward, backward, Adam, the
 soft update, on a batch of 32): its FLOPs (PyTorch's ``FlopCounterMode``) and the FLOP/s it
@@ -32,6 +32,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
+from record import add_json_option, write_record
 from tensordict import TensorDict
 from torch.func import functional_call, stack_module_state, vmap
 from torch.utils.flop_counter import FlopCounterMode
@@ -116,9 +117,9 @@ def _update_flops(qnet: torch.nn.Module, batch: TensorDict) -> int:
     return counter.get_total_flops()
 
 
-def update_flops(args, env_kwargs: dict, device="cpu") -> None:
+def update_flops(args, env_kwargs: dict, device="cpu") -> dict:
     """One update's FLOPs and FLOP/s beside a same-FLOPs matmul; N seeds batched vs separate
-    (all on one batch: the networks' work, not the buffer's)."""
+    (all on one batch: the networks' work, not the buffer's). Returns the printed figures."""
     torch.manual_seed(0)
     g = env_kwargs["grid_size"]
     settings = DQNSettings(env_kwargs=env_kwargs, total_steps=1, device=device)
@@ -149,6 +150,19 @@ def update_flops(args, env_kwargs: dict, device="cpu") -> None:
         f"network {1e3 * batched_s / args.seeds:.2f} ms per seed: {separate_s / batched_s:.2f}x "
         "(>= 1.5x: worth training the seeds of an init in one process)"
     )
+    return {
+        "grid": g,
+        "update_mflop": flops / 1e6,
+        "update_ms": 1e3 * seconds,
+        "update_gflop_per_s": flops / seconds / 1e9,
+        "matmul_n": n,
+        "matmul_gflop_per_s": 2 * n**3 / matmul_s / 1e9,
+        "matmul_ratio": (2 * n**3 / matmul_s) / (flops / seconds),
+        "seeds": args.seeds,
+        "separate_ms_per_seed": 1e3 * separate_s / args.seeds,
+        "batched_ms_per_seed": 1e3 * batched_s / args.seeds,
+        "batched_speedup": separate_s / batched_s,
+    }
 
 
 def _batched_update(grid: int, seeds: int, batch: TensorDict, device):
@@ -197,14 +211,18 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5, help="--update-flops: Q-networks batched into one")
     parser.add_argument("--reps", type=int, default=30, help="--update-flops: timed repetitions (median)")
     parser.add_argument("--device", default="cpu")
+    add_json_option(parser)
     args = parser.parse_args()
+    figures = {"args": {k: v for k, v in vars(args).items() if k != "json"}}
     if args.update_flops:
         print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
-        for name in args.problem:
-            update_flops(args, problem(name), device=args.device)
+        figures["update_flops"] = {name: update_flops(args, problem(name), device=args.device) for name in args.problem}
+        if args.json:
+            write_record(args.json, figures)
         return
     used, reason = resolve_autocast("auto", torch.device("cpu"))
     print(f"autocast=auto (the recipe's default) would use {used} on this machine: {reason}")
+    figures["autocast_auto"] = used
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.steps} steps after warm-up, "
         "1 update per env step"
@@ -215,9 +233,11 @@ def main() -> None:
         + f" {'rest':>7}"
     )
     print(header)
+    figures["problems"], figures["throughput"] = {}, {}
     for name in args.problem:
         env_kwargs = problem(name)
         label = f"{name} {env_kwargs['grid_size']}x{env_kwargs['grid_size']}/{env_kwargs['num_obstacles']}"
+        figures["problems"][name] = {"grid_size": env_kwargs["grid_size"], "num_obstacles": env_kwargs["num_obstacles"]}
         for num_envs in args.num_envs:
             for autocast in (None, "bf16"):
                 t = measure(args, env_kwargs, num_envs, autocast)
@@ -234,11 +254,21 @@ def main() -> None:
                     + f" {rest:>7.2f}",
                     flush=True,
                 )
+                row = figures["throughput"].setdefault(name, {}).setdefault(f"{num_envs}_envs", {})
+                row[autocast or "fp32"] = {
+                    "steps_per_s": t["env_steps"] / t["total"],
+                    "outside_network_pct": 100 * (1 - network / t["total"]),
+                    "parts_ms": ms,
+                    "parts_outside_ms": outside,
+                    "rest_ms": rest,
+                }
     print(
         "(problem: preset, grid/obstacles; steps after the warm-up only, each with one update; per part: "
         "ms per env step, total/outside the Q-network's passes; 'rest': the loop's own time (the final greedy "
         "evaluation is left out); 'outside net' = 1 - (Q-network forward + backward) / total)"
     )
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":

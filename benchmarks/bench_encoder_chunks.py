@@ -2,7 +2,7 @@
 by side in one run (alternating rounds, medians), for this project's encoder shapes, then for
 whole pretraining steps through the library's loop (``train_stage``).
 
-    python benchmarks/bench_encoder_chunks.py [--rounds 3] [--steps 4] [--skip-steps]
+    python benchmarks/bench_encoder_chunks.py [--rounds 3] [--steps 4] [--skip-steps] [--json PATH]
 
 Part 1, the bare encoder: a no-grad pass over as many states as a fidelity phi step encodes
 with its target (Nav2D: 128 states + 4 successors each + 2 x 32 partners with theirs = 960),
@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from bench_pretrain import CONFIGS, library_round
 from hydra import compose, initialize_config_dir
+from record import add_json_option, write_record
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
@@ -68,8 +69,11 @@ def _pass(enc: CoordConvEncoder, x: torch.Tensor, chunk: int | None, grad: bool)
     return fn
 
 
-def bare(rounds: int) -> None:
+def bare(rounds: int) -> dict:
+    """Part 1; returns the printed figures: per shape and pass, the states, the chunk "auto"
+    chose, and the median seconds and speed-up over one pass of each chunking."""
     print(f"part 1: the encoder alone, median s over {rounds} alternating rounds (ratio: one pass / that)")
+    figures = {}
     for name, (shape, kwargs, states) in SHAPES.items():
         torch.manual_seed(0)
         enc = CoordConvEncoder(shape, **kwargs)
@@ -81,9 +85,19 @@ def bare(rounds: int) -> None:
             one = t["one pass"]
             cells = "  ".join(f"{k} {v:.3f} ({one / v:.2f}x)" for k, v in t.items())
             print(f"  {name:>18} {label:>8} {batch.shape[0]:>5}: {cells}", flush=True)
+            keys = {k: "auto" if k.startswith("auto") else k.replace(" ", "_") for k in chunks}
+            figures.setdefault(name.replace(" ", "_"), {})[label.replace("-", "_").replace("+", "_")] = {
+                "states": batch.shape[0],
+                "auto_chunk": auto,
+                "s": {keys[k]: v for k, v in t.items()},
+                "speedup": {keys[k]: one / v for k, v in t.items()},
+            }
+    return figures
 
 
-def steps(rounds: int, per_round: int) -> None:
+def steps(rounds: int, per_round: int) -> dict:
+    """Part 2; returns the printed figures: per stage, the median s/step both ways and the ratio."""
+    figures = {}
     print(f"part 2: library steps, Nav2D 20 x 20, median s/step over {rounds} alternating rounds of {per_round} steps")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -117,6 +131,12 @@ def steps(rounds: int, per_round: int) -> None:
                         rates[label].append(1 / rate)
             one, chunked = statistics.median(rates["one pass"]), statistics.median(rates["auto"])
             print(f"  {name:>24}: one pass {one:.3f} s/step, auto chunks {chunked:.3f} s/step ({one / chunked:.2f}x)")
+            figures["psi" if name == "psi" else "phi_fidelity"] = {
+                "one_pass_s_per_step": one,
+                "auto_s_per_step": chunked,
+                "speedup": one / chunked,
+            }
+    return figures
 
 
 def main() -> None:
@@ -124,14 +144,21 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="alternating timed rounds (after a warm-up)")
     parser.add_argument("--steps", type=int, default=4, help="library steps per round (part 2)")
     parser.add_argument("--skip-steps", action="store_true", help="part 1 only")
+    add_json_option(parser)
     args = parser.parse_args()
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, fp32, "
         f"cpu_chunk='auto' targets {CPU_CHUNK_BYTES / 2**20:.0f} MiB of widest activation per chunk"
     )
-    bare(args.rounds)
+    figures = {
+        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "cpu_chunk_mib": CPU_CHUNK_BYTES / 2**20,
+        "bare": bare(args.rounds),
+    }
     if not args.skip_steps:
-        steps(args.rounds, args.steps)
+        figures["steps"] = steps(args.rounds, args.steps)
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Batched Nav2D throughput against a straightforward single-env NumPy implementation.
 
     python benchmarks/bench_nav2d_env.py [--batch 1024] [--steps 2000] [--numpy-steps 100000]
-        [--distractors 8 --distractor-noise 0.05]
+        [--distractors 8 --distractor-noise 0.05] [--json PATH]
 
 Both run random actions with automatic resets (episodes end at the goal or after 50 steps),
 in the same process, one after the other. The torch env is driven through TorchRL's public
@@ -18,6 +18,7 @@ from collections import deque
 
 import numpy as np
 import torch
+from record import add_json_option, write_record
 
 from torchrl_simmetric.envs import Nav2DEnv
 
@@ -145,6 +146,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--distractors", type=int, default=0, help="also time the env with k distractors")
     parser.add_argument("--distractor-noise", type=float, default=0.0)
+    add_json_option(parser)
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
     numpy_rate = bench_numpy(args.numpy_steps)
@@ -161,6 +163,19 @@ def main() -> None:
         f"  of which _output       : {res['_output']:8.0f} us (the fresh observation tensors: one per step, a second"
         " for the root whenever a world resets)"
     )
+    figures = {
+        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "numpy_rate": numpy_rate,
+        "rate": res["rate"],
+        "resets_per_s": res["resets"],
+        "speedup": res["rate"] / numpy_rate,
+        "us_per_step": res["us_per_step"],
+        "us_step": res["_step"],
+        "us_reset": res["_reset"],
+        "us_torchrl": res["torchrl"],
+        "us_draw": res["draw"],
+        "us_output": res["_output"],
+    }
     if args.distractors or args.distractor_noise:
         extra = {"distractors": args.distractors, "distractor_noise": args.distractor_noise}
         with_d = bench_torch(args.batch, args.steps, args.device, **extra)
@@ -169,6 +184,15 @@ def main() -> None:
             f"with {args.distractors} distractors, noise {args.distractor_noise}: {with_d['rate']:12,.0f} env steps/s "
             f"against {plain['rate']:,.0f} without (run again beside it): {with_d['rate'] / plain['rate']:.2f} x"
         )
+        figures["distractors"] = {
+            "k": args.distractors,
+            "noise": args.distractor_noise,
+            "rate": with_d["rate"],
+            "plain_rate": plain["rate"],
+            "ratio": with_d["rate"] / plain["rate"],
+        }
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ side by side in one run, through the library's loop (``train_stage``: sampling a
 from disk, the loss, backward, Adam, the target update).
 
     python benchmarks/bench_objectives.py [--grid 20] [--steps 8] [--variants paper successors ...]
+        [--json PATH]
 
 The variants are override lists of ``configs/pretrain.yaml`` (see VARIANTS). psi is a fresh
 encoder (its weights do not change the cost).
@@ -18,6 +19,7 @@ from pathlib import Path
 import torch
 from bench_pretrain import CONFIGS, library_round
 from hydra import compose, initialize_config_dir
+from record import add_json_option, write_record
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
@@ -45,8 +47,10 @@ def main() -> None:
     parser.add_argument("--grid", type=int, default=20, help="Nav2D grid size")
     parser.add_argument("--steps", type=int, default=8, help="timed steps per variant (after 3 warm-up steps)")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="names of VARIANTS to time")
+    add_json_option(parser)
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.grid} x {args.grid}, batch 128, fp32")
+    figures = {"args": {k: v for k, v in vars(args).items() if k != "json"}, "batch_size": 128, "variants": {}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
@@ -75,8 +79,12 @@ def main() -> None:
             library_round(stage, 3, None, tmp / f"{name}.pt")
             started = time.perf_counter()
             rate = library_round(stage, args.steps, None, tmp / f"{name}.pt")
-            print(f"{name:>30}: {1 / rate:6.2f} s/step ({time.perf_counter() - started:.0f} s timed)", flush=True)
+            timed = time.perf_counter() - started
+            print(f"{name:>30}: {1 / rate:6.2f} s/step ({timed:.0f} s timed)", flush=True)
+            figures["variants"][name] = {"s_per_step": 1 / rate, "timed_s": timed}
             psi.requires_grad_(True).train()
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@
   (targets: 1,000,000 in <= 5 minutes, <= 64 bytes).
 
     python benchmarks/bench_point_mass.py [--batch 64] [--steps 300] [--collect 200000] [--collect-envs 256]
+        [--json PATH]
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import time
 import mujoco
 import torch
 import torch.nn.functional as F
+from record import add_json_option, write_record
 
 from torchrl_simmetric.data import CollectionSettings, collect_dataset, load_dataset_meta
 from torchrl_simmetric.envs import EgocentricPointMassEnv, render_egocentric
@@ -98,6 +100,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--collect", type=int, default=200_000, help="transitions to collect (0: skip)")
     parser.add_argument("--collect-envs", type=int, default=256)
+    add_json_option(parser)
     args = parser.parse_args()
     env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
     env.reset()
@@ -106,9 +109,18 @@ def main() -> None:
         f"batch {args.batch}, {env.grid_size}x{env.grid_size} arena, {env.image_size}px, "
         f"frame_stack {env.frame_stack}, frame_skip {env.frame_skip}"
     )
+    figures = {
+        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "mujoco": mujoco.__version__,
+        "grid_size": env.grid_size,
+        "image_size": env.image_size,
+        "frame_stack": env.frame_stack,
+        "frame_skip": env.frame_skip,
+        "bare_mujoco_steps_per_s": bare_mujoco(env, args.steps),
+    }
     print(
         f"bare MuJoCo loop (mj_step x{env.frame_skip} per env step) : "
-        f"{bare_mujoco(env, args.steps):>10,.0f} env steps/s"
+        f"{figures['bare_mujoco_steps_per_s']:>10,.0f} env steps/s"
     )
     # Alternating rounds, medians: the machine's speed drifts between runs.
     ours, yardstick = [], []
@@ -116,14 +128,16 @@ def main() -> None:
         ours.append(rasteriser(env, args.steps // 10 or 1))
         yardstick.append(grid_sample_crop(env, args.steps // 10 or 1))
     ours, yardstick = sorted(ours)[2], sorted(yardstick)[2]
+    figures.update(rasteriser_frames_per_s=ours, crop_frames_per_s=yardstick, rasteriser_crop_ratio=ours / yardstick)
     print(f"torch rasteriser (median of 5 rounds)         : {ours:>10,.0f} frames/s  (target >= 30,000)")
     print(
         f"grid_sample crop of the occupancy, same rounds: {yardstick:>10,.0f} frames/s  "
         f"(rasteriser / crop: {ours / yardstick:.2f})"
     )
     env = EgocentricPointMassEnv(batch_size=(args.batch,), seed=0)
+    figures["env_steps_per_s"] = env_steps(env, args.steps)
     print(
-        f"env, physics + rendering + resets             : {env_steps(env, args.steps):>10,.0f} env steps/s  "
+        f"env, physics + rendering + resets             : {figures['env_steps_per_s']:>10,.0f} env steps/s  "
         "(target >= 10,000)"
     )
     if args.collect:
@@ -148,6 +162,13 @@ def main() -> None:
             f"bytes per stored transition                   : {meta['bytes_on_disk'] / args.collect:>10.1f}  "
             "(target <= 64)"
         )
+        figures["collection"] = {
+            "transitions_per_s": rate,
+            "minutes_per_million": 1e6 / rate / 60,
+            "bytes_per_transition": meta["bytes_on_disk"] / args.collect,
+        }
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":

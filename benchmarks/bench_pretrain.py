@@ -2,6 +2,7 @@
 the same networks, fp32 and bf16 autocast side by side in one run.
 
     python benchmarks/bench_pretrain.py [--steps 10] [--env nav2d|point_mass] [--transitions 20000]
+        [--json PATH]
 
 "library" is ``torchrl_simmetric.pretrain.loop.train_stage`` running the recipe's stage (built by
 ``single_step_stage`` / ``multi_step_stage`` from ``configs/pretrain.yaml``): sampling and
@@ -26,6 +27,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
+from record import add_json_option, write_record
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
@@ -119,6 +121,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5, help="alternating timed rounds (after one warm-up round)")
     parser.add_argument("--env", default="nav2d", choices=["nav2d", "point_mass"])
     parser.add_argument("--transitions", type=int, default=20_000, help="size of the dataset collected for the run")
+    add_json_option(parser)
     args = parser.parse_args()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         cfg = compose(
@@ -133,6 +136,12 @@ def main() -> None:
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {args.env}, batch {settings.batch_size}, "
         f"median of {args.rounds} alternating rounds of {args.steps} steps"
     )
+    figures = {
+        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "autocast_auto": used,
+        "batch_size": int(settings.batch_size),
+        "stages": {},
+    }
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         collect_from_config(cfg, tmp / "data", overwrite=True, device=torch.device("cpu"))
@@ -160,7 +169,14 @@ def main() -> None:
                     f"{100 * (1 - rate / bare_rate):>8.1f}%",
                     flush=True,
                 )
+                figures["stages"].setdefault(name, {})[autocast or "fp32"] = {
+                    "library_steps_per_s": rate,
+                    "bare_steps_per_s": bare_rate,
+                    "overhead_pct": 100 * (1 - rate / bare_rate),
+                }
     print("(overhead = 1 - library steps/s / bare steps/s; target < 25 %)")
+    if args.json:
+        write_record(args.json, figures)
 
 
 if __name__ == "__main__":
