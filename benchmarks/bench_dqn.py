@@ -75,6 +75,11 @@ def measure(args, env_kwargs: dict, num_envs: int, autocast: str | None, device=
     out = train_dqn_her(encoder, settings, clock=clock)
     timings = clock.timings
     # Only the steps with updates count: the warm-up steps before them only collect.
+    if "warmup" not in timings:
+        raise SystemExit(
+            f"no update ran in {args.steps} steps after the {warmup} warm-up steps: give --steps at least "
+            f"one collector batch more ({settings.num_envs * settings.steps_per_batch} env steps; e.g. --steps 64)"
+        )
     warm = timings.pop("warmup")
     steady = {key: value - warm.get(key, 0.0) for key, value in timings.items()}
     steady["env_steps"] = out["env_steps"] - warm["env_steps"]
