@@ -20,7 +20,7 @@ It prints one table: the fraction of latent dims that are constant over the stat
 states, the min over the other (live) dims, and the latent's mean absolute value (its scale,
 against which the stds read); each as the mean over seeds, with the range over seeds after it.
 
-    MUJOCO_GL=egl python benchmarks/encoder_health.py [--seeds 3] [--states 256]
+    MUJOCO_GL=egl python benchmarks/encoder_health.py [--seeds 3] [--states 256] [--json PATH]
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # the dmc rows render with MuJoCo, he
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
+from record import add_json_option, write_record  # noqa: E402 (benchmarks/record.py)
 
 from torchrl_simmetric.config import env_kwargs  # noqa: E402
 from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
@@ -116,6 +117,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--seeds", type=int, default=3, help="seeds of the fresh weights")
     p.add_argument("--states", type=int, default=256, help="states of each kind")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    add_json_option(p)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -146,19 +148,25 @@ def main(argv=None) -> list[dict]:
                 )
             )
 
-    print(
-        f"\nFresh CoordConvEncoder latents over {args.states} states, {args.seeds} weight seeds "
-        f"(mean over seeds, range in parentheses; constant: std < {CONSTANT:g}):\n"
+    title = (
+        f"Fresh CoordConvEncoder latents over {args.states} states, {args.seeds} weight seeds "
+        f"(mean over seeds, range in parentheses; constant: std < {CONSTANT:g}):"
     )
     columns = ["observations", "shape", "encoder", "init", "constant dims", "median std", "min std"]
-    print("| " + " | ".join([*columns, "min std, live dims", "mean abs"]) + " |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    lines = [
+        "| " + " | ".join([*columns, "min std, live dims", "mean abs"]) + " |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        print(
+        lines.append(
             f"| {r['observations']} | {'x'.join(map(str, r['shape']))} | {r['encoder']} | {r['init']} | "
             f"{cell(r['constant'], '.2f')} | {cell(r['median_std'], '.1e')} | {cell(r['min_std'], '.1e')} | "
             f"{cell(r['live_min_std'], '.1e')} | {cell(r['mean_abs'], '.1e')} |"
         )
+    print(f"\n{title}\n\n" + "\n".join(lines))
+    if args.json:  # the table as printed, and the rows it is made of
+        args_used = {k: v for k, v in vars(args).items() if k != "json"}
+        write_record(args.json, {"args": args_used, "title": title, "table": "\n".join(lines), "rows": rows})
     return rows
 
 
