@@ -5,15 +5,21 @@ inits:
 seeds:
 - 0
 - 1
-n_jobs: 1
+- 2
+- 3
+- 4
+n_jobs: 2
 launcher: joblib
 pretrain_overrides:
 - dataset=/work/main/outputs/data_cpu
-dqn_overrides: []
+- autocast=none
+dqn_overrides:
+- autocast=none
 seed: 0
+pretrain_per_seed: false
 device: cpu
-out_dir: /work/main/outputs/released
 progress: false
+out_dir: outputs/released
 env:
   name: nav2d
   dataset_epsilon: 0.5
