@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 
 CHILD = """
 import sys, time, json, resource
@@ -54,7 +54,7 @@ def main() -> None:
         print(f"bytes on disk         : {meta['bytes_on_disk']:,}  ({meta['bytes_on_disk'] / n:.1f} bytes/transition)")
         print(f"peak RSS (collector)  : {result['peak_rss_kb'] / 1024:,.0f} MiB")
     figures = {
-        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "args": run_args(args),
         "transitions": n,
         "episodes": meta["num_episodes"],
         "collection_s": result["wall_s"],

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 from tensordict import TensorDict
 from torch.func import functional_call, stack_module_state, vmap
 from torch.utils.flop_counter import FlopCounterMode
@@ -218,7 +218,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     add_json_option(parser)
     args = parser.parse_args()
-    figures = {"args": {k: v for k, v in vars(args).items() if k != "json"}}
+    figures = {"args": run_args(args)}
     if args.update_flops:
         print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
         figures["update_flops"] = {name: update_flops(args, problem(name), device=args.device) for name in args.problem}

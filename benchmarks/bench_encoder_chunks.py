@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from bench_pretrain import CONFIGS, library_round
 from hydra import compose, initialize_config_dir
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
@@ -151,7 +151,7 @@ def main() -> None:
         f"cpu_chunk='auto' targets {CPU_CHUNK_BYTES / 2**20:.0f} MiB of widest activation per chunk"
     )
     figures = {
-        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "args": run_args(args),
         "cpu_chunk_mib": CPU_CHUNK_BYTES / 2**20,
         "bare": bare(args.rounds),
     }

@@ -18,7 +18,7 @@ from collections import deque
 
 import numpy as np
 import torch
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 
 from torchrl_simmetric.envs import Nav2DEnv
 
@@ -164,7 +164,7 @@ def main() -> None:
         " for the root whenever a world resets)"
     )
     figures = {
-        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "args": run_args(args),
         "numpy_rate": numpy_rate,
         "rate": res["rate"],
         "resets_per_s": res["resets"],

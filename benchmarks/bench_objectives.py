@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from bench_pretrain import CONFIGS, library_round
 from hydra import compose, initialize_config_dir
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
@@ -50,7 +50,7 @@ def main() -> None:
     add_json_option(parser)
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.grid} x {args.grid}, batch 128, fp32")
-    figures = {"args": {k: v for k, v in vars(args).items() if k != "json"}, "batch_size": 128, "variants": {}}
+    figures = {"args": run_args(args), "batch_size": 128, "variants": {}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):

@@ -23,7 +23,7 @@ import time
 import mujoco
 import torch
 import torch.nn.functional as F
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 
 from torchrl_simmetric.data import CollectionSettings, collect_dataset, load_dataset_meta
 from torchrl_simmetric.envs import EgocentricPointMassEnv, render_egocentric
@@ -110,7 +110,7 @@ def main() -> None:
         f"frame_stack {env.frame_stack}, frame_skip {env.frame_skip}"
     )
     figures = {
-        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "args": run_args(args),
         "mujoco": mujoco.__version__,
         "grid_size": env.grid_size,
         "image_size": env.image_size,

@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
-from record import add_json_option, write_record
+from record import add_json_option, run_args, write_record
 
 from torchrl_simmetric.config import collect_from_config, pretrain_settings_from_config
 from torchrl_simmetric.data import load_dataset, make_dataset_env
@@ -137,7 +137,7 @@ def main() -> None:
         f"median of {args.rounds} alternating rounds of {args.steps} steps"
     )
     figures = {
-        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "args": run_args(args),
         "autocast_auto": used,
         "batch_size": int(settings.batch_size),
         "stages": {},

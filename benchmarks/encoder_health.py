@@ -35,7 +35,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # the dmc rows render with MuJoCo, he
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
-from record import add_json_option, write_record  # noqa: E402 (benchmarks/record.py)
+from record import add_json_option, run_args, write_record  # noqa: E402 (benchmarks/record.py)
 
 from torchrl_simmetric.config import env_kwargs  # noqa: E402
 from torchrl_simmetric.envs import EgocentricPointMassEnv, Nav2DEnv  # noqa: E402
@@ -165,8 +165,7 @@ def main(argv=None) -> list[dict]:
         )
     print(f"\n{title}\n\n" + "\n".join(lines))
     if args.json:  # the table as printed, and the rows it is made of
-        args_used = {k: v for k, v in vars(args).items() if k != "json"}
-        write_record(args.json, {"args": args_used, "title": title, "table": "\n".join(lines), "rows": rows})
+        write_record(args.json, {"args": run_args(args), "title": title, "table": "\n".join(lines), "rows": rows})
     return rows
 
 

@@ -28,6 +28,11 @@ def add_json_option(parser) -> None:
     )
 
 
+def run_args(args) -> dict:
+    """The parsed arguments that size a run (``vars(args)`` less ``json``), for its figures."""
+    return {k: v for k, v in vars(args).items() if k != "json"}
+
+
 def _command(argv: list[str]) -> str:
     """``python benchmarks/<script>.py`` and the arguments of ``argv``, less ``--json PATH``."""
     args, rest = [], iter(argv[1:])
