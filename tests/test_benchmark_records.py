@@ -68,3 +68,36 @@ def test_write_record_drops_the_json_option_and_writes_whole_json(tmp_path, monk
     assert record["figures"] == {"rate": 1.5, "table": {"fp32": {"steps_per_s": 2}}}
     assert record["date"].endswith("+00:00") and len(record["date"]) == len("2026-01-01T00:00:00+00:00")
     assert not [p for p in path.parent.iterdir() if p != path]  # no temporary file left beside it
+
+
+def test_psi_plateau_finds_the_first_window_past_each_threshold(tmp_path, monkeypatch):
+    """benchmarks/psi_plateau.py on a run folder written here: the first logged step above 0.3
+    and the first at or above 0.97, null where a run never got there; a dotted folder name is
+    refused (a docs key splits on dots)."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    from psi_plateau import ACCURACY_CSV, main, plateau
+
+    def run_folder(name, curve):
+        run = tmp_path / name
+        (run / ACCURACY_CSV).parent.mkdir(parents=True)
+        (run / ACCURACY_CSV).write_text("".join(f"{step},{acc}\n" for step, acc in curve))
+        (run / "config.yaml").write_text(
+            "seed: 3\nenv: {grid_size: 10}\nencoder: {init: torch}\nsingle_step: {lr: 0.0002, head_inputs: pair}\n"
+        )
+        return run
+
+    learnt = plateau(
+        run_folder("learnt", [(50, 0.25), (100, 0.3), (150, 0.31), (200, 0.969), (250, 0.97), (300, 0.98)])
+    )
+    assert (learnt["left_chance"], learnt["reached"], learnt["steps"], learnt["final_accuracy"]) == (
+        150,
+        250,
+        300,
+        0.98,
+    )
+    assert (learnt["lr"], learnt["head_inputs"], learnt["seed"], learnt["grid_size"]) == (0.0002, "pair", 3, 10)
+    assert learnt["encoder"]["init"] == "torch"
+    stuck = plateau(run_folder("stuck", [(50, 0.25), (100, 0.27)]))
+    assert stuck["left_chance"] is None and stuck["reached"] is None and stuck["steps"] == 100
+    with pytest.raises(SystemExit):
+        main([str(run_folder("v0.3", [(50, 0.5)]))])

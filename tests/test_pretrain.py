@@ -386,6 +386,31 @@ def test_from_run_trains_phi_on_the_data_psi_was_trained_on(tmp_path, dataset):
     assert not (tmp_path / "never").exists()
 
 
+def test_autocast_sets_psis_precision_and_multi_step_autocast_phis(tmp_path, dataset):
+    """autocast=bf16 trains psi under bf16 and leaves phi in fp32 (multi_step.autocast=none, the
+    default): a run that also asks bf16 for phi trains the same psi and another phi. A bad name for
+    phi's precision is refused before any folder is made, naming the key."""
+    common = [
+        f"dataset={dataset}",
+        "single_step.steps=3",
+        "multi_step.steps=3",
+        "analysis.enabled=false",
+        "autocast=bf16",
+    ]
+    fp32_phi = run_pretraining_from_config(config(*common, f"out_dir={tmp_path / 'a'}"))
+    bf16_phi = run_pretraining_from_config(config(*common, "multi_step.autocast=bf16", f"out_dir={tmp_path / 'b'}"))
+    assert fp32_phi["autocast"]["used"] == bf16_phi["autocast"]["used"] == "bf16"
+    assert fp32_phi["autocast"]["multi_step"]["used"] == "none"
+    assert bf16_phi["autocast"]["multi_step"]["used"] == "bf16"
+    for kind, same in (("single_step", True), ("multi_step", False)):
+        a = load_encoder(tmp_path / "a", kind).state_dict()
+        b = load_encoder(tmp_path / "b", kind).state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a) is same, kind
+    with pytest.raises(ValueError, match="multi_step.autocast must be one of"):
+        run_pretraining_from_config(config(*common, "multi_step.autocast=bf17", f"out_dir={tmp_path / 'never'}"))
+    assert not (tmp_path / "never").exists()
+
+
 @pytest.mark.slow
 def test_side_by_side_trains_psi_and_phi_together_and_resumes_exactly(tmp_path, dataset):
     """side_by_side=true (the released code): one stage, psi and phi for multi_step.steps each,

@@ -246,6 +246,7 @@ def pretrain_settings_from_config(cfg: DictConfig) -> PretrainSettings:
         partner_loss=ms.partner_loss,
         relative_floor=_typed(ms, "relative_floor", float, "multi_step."),
         base_scale=ms.base_scale,
+        autocast=ms.autocast,
     )
     autoencoder = AutoencoderSettings(
         steps=_typed(cfg.autoencoder, "steps", int, "autoencoder."),

@@ -257,6 +257,7 @@ ADDED_SETTINGS = {
     "env.distractor_noise": 0.0,
     "autoencoder.steps": 0,
     "autoencoder.lr": 1e-3,
+    "multi_step.autocast": None,  # phi's stage ran under the run's autocast
 }
 
 

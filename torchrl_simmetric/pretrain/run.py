@@ -57,15 +57,18 @@ class _Run:
     observation_shape: tuple[int, ...]
     num_actions: int
     train_kwargs: dict  # train_stage's keyword arguments, the checkpoint aside
+    phi_autocast: str  # phi's stage precision (multi_step.autocast, resolved); train_kwargs has the run's
 
-    def train(self, stage: Stage) -> dict:
-        """``stage`` trained to its end (or resumed), checkpointed as ``checkpoints/<name>.pt``."""
+    def train(self, stage: Stage, autocast: str | None = None) -> dict:
+        """``stage`` trained to its end (or resumed), checkpointed as ``checkpoints/<name>.pt``,
+        under ``autocast`` (resolved; None: the run's)."""
+        kwargs = self.train_kwargs if autocast is None else {**self.train_kwargs, "autocast": autocast}
         return train_stage(
             stage,
             checkpoint_path=self.dir / "checkpoints" / f"{stage.name}.pt",
             # the marker learns what the checkpoint holds: a resume asking for fewer steps is refused at once
             on_checkpoint=lambda step: record_progress(self.dir, f"{STEPS_OF.get(stage.name, stage.name)}.steps", step),
-            **self.train_kwargs,
+            **kwargs,
         )
 
 
@@ -153,7 +156,12 @@ def _dataset_of_run(source: Path) -> Path:
 
 
 def _open_run(
-    settings: PretrainSettings, run_dir: Path, device: torch.device, autocast: str, psi_data: Path | None
+    settings: PretrainSettings,
+    run_dir: Path,
+    device: torch.device,
+    autocast: str,
+    phi_autocast: str,
+    psi_data: Path | None,
 ) -> _Run:
     """The run's data (collected first when no dataset is given) and its logger."""
     dataset = _dataset(settings, run_dir, device, psi_data)
@@ -177,6 +185,7 @@ def _open_run(
         observation_shape=tuple(env.observation_spec["observation"].shape[-3:]),
         num_actions=int(env.action_spec.space.n),
         train_kwargs=train_kwargs,
+        phi_autocast=phi_autocast,
     )
 
 
@@ -243,7 +252,7 @@ def _multi_step(settings: PretrainSettings, psi: nn.Module, run: _Run, phi_hooks
     """phi trained on the frozen ``psi`` (or resumed), saved; returns its summary."""
     psi.eval().requires_grad_(False)
     phi, stage = _phi_stage(settings, psi, run, phi_hooks)
-    record = run.train(stage)
+    record = run.train(stage, autocast=run.phi_autocast)
     save_encoder(phi, run.dir / "multi_step_encoder.pt", kind="multi_step", env=run.env)
     return record
 
@@ -265,7 +274,7 @@ def _side_by_side(settings: PretrainSettings, run: _Run) -> tuple[dict, dict]:
     psi_stage = single_step_stage(settings.single_step, psi, run.num_actions, run.rb.sample)
     psi_stage.stop_when = None  # psi trains as long as phi
     phi, phi_stage = _phi_stage(settings, psi, run, None)
-    record = run.train(side_by_side_stage(psi_stage, phi_stage))
+    record = run.train(side_by_side_stage(psi_stage, phi_stage), autocast=run.phi_autocast)  # the stage trains phi
     save_encoder(psi, run.dir / "single_step_encoder.pt", kind="single_step", env=run.env)
     save_encoder(phi, run.dir / "multi_step_encoder.pt", kind="multi_step", env=run.env)
     psi_terms = ("loss_inverse", "loss_psi_forward", "accuracy")
@@ -304,7 +313,19 @@ def run_pretraining(
     # 1. Inputs, checked by the parts that use them, before any work.
     device = torch.device(settings.device)
     autocast, autocast_reason = resolve_autocast(settings.autocast, device)  # an unknown name fails here
-    print(f"autocast={settings.autocast} -> {autocast} ({autocast_reason})", flush=True)
+    phi_requested = settings.multi_step.autocast
+    if phi_requested is None:  # as the run's
+        phi_autocast, phi_reason = autocast, "as autocast"
+    else:
+        try:
+            phi_autocast, phi_reason = resolve_autocast(phi_requested, device)
+        except ValueError as err:
+            raise ValueError(f"multi_step.{err}") from None
+    print(
+        f"autocast={settings.autocast} -> {autocast} ({autocast_reason}); "
+        f"multi_step.autocast={phi_requested} -> {phi_autocast} ({phi_reason})",
+        flush=True,
+    )
     check_multi_step(settings.multi_step)  # builds the loss, the target updater and the hooks on stand-ins
     from_run = settings.single_step.from_run
     if settings.side_by_side and from_run:
@@ -320,12 +341,17 @@ def run_pretraining(
     torch.manual_seed(int(settings.seed))
 
     # 2. Offline data (collected first when no dataset is given).
-    run = _open_run(settings, run_dir, device, autocast, psi_data)
+    run = _open_run(settings, run_dir, device, autocast, phi_autocast, psi_data)
     summary: dict[str, Any] = {
         "dataset": str(run.dataset),
         "env": run.env,
         "device": str(device),
-        "autocast": {"requested": settings.autocast, "used": autocast, "reason": autocast_reason},
+        "autocast": {
+            "requested": settings.autocast,
+            "used": autocast,
+            "reason": autocast_reason,
+            "multi_step": {"requested": phi_requested, "used": phi_autocast, "reason": phi_reason},
+        },
     }
 
     if settings.side_by_side:

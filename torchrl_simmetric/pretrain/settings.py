@@ -64,17 +64,13 @@ class SingleStepSettings:
     """
 
     steps: int = 1_000  # paper: 500_000 (preset=paper); a cap when stop_accuracy ends the stage
-    # deviation: paper 2e-4 (preset=paper), whose plateau at chance accuracy lasted ~650-1,600
-    # steps on Nav2D 20 x 20 (seeds 0-2, the paper's head); at 5e-4 it lasted ~575-600 (docs/fidelity.md)
-    lr: float = 5e-4
-    # deviation: paper none (preset=paper); released code 0.8: + 0.8 x a latent forward-model MSE,
-    # which made phi the better DQN start on preset=cpu (docs/results.md, "one difference at a time")
-    forward_coef: float = 0.8
-    # deviation: paper "pair" (the inverse model reads [z, z']); "difference" reads [z, z' - z], which
-    # shortened psi's plateau at chance accuracy ~4x on Nav2D (docs/pretraining.md, "psi's plateau")
-    head_inputs: str = "difference"
+    lr: float = 5e-4  # deviation: paper 2e-4 (preset=paper); docs/pretraining.md#psis-plateau
+    # + forward_coef x a latent forward-model MSE in psi's loss (the released code's 0.8)
+    forward_coef: float = 0.8  # deviation: paper 0 (preset=paper); docs/results.md#fig-2-differences
+    # what the inverse model reads: "difference" [z, z' - z] | "pair" [z, z'] (the paper's)
+    head_inputs: str = "difference"  # deviation: paper pair (preset=paper); docs/pretraining.md#psis-plateau
     # End the stage early once the inverse model's accuracy over a logging window reaches this
-    # (None: train all ``steps``, the paper and the default: a psi stopped at 97 % is not local)
+    # (None: train all ``steps``, the paper and the default; docs/results.md#psi-locality)
     stop_accuracy: float | None = None
     # A finished run folder: reuse its psi (and its dataset when there is no dataset) and train
     # only phi, e.g. to compare multi-step variants on one psi.
@@ -120,8 +116,8 @@ class MultiStepSettings:
     targets: str = "latent_model"
     walk_steps: int = 4  # coupled_walk: steps of the walk (the bootstrapped tail weighs gamma^n)
     walk_groups: int = 1  # coupled_walk: random action sequences per batch (pairs within one only)
-    # torch: a new encoder with PyTorch's default init (the paper does not say; as before) |
-    # latents ~1e-3, phi starts near 0 | fresh: encoder.init | psi: psi's weights scaled to
+    # torch: a new encoder with PyTorch's default init (the paper does not say), whose distances
+    # start near 0 | fresh: encoder.init | psi: psi's weights scaled to
     # mean distance 1 | small: a new encoder scaled to mean distance 0.01
     init: str = "torch"
     reset_model_every: int | None = None  # latent_model: re-initialise P every N steps (None: never, the paper)
@@ -135,6 +131,9 @@ class MultiStepSettings:
     # deviation: paper uses none; C / batch mean keeps the target's scale near 1, without which
     # phi learns no picture in a CPU budget (docs/fidelity.md)
     base_scale: str = "batch_mean"
+    # phi's stage precision, as for autocast (none = fp32 | auto | bf16 | fp16; null: the run's
+    # autocast); fp32 by default, bf16 rounds away the small distances phi learns (docs/pretraining.md#precision)
+    autocast: str | None = "none"
 
     def __post_init__(self) -> None:
         _check_budget("multi_step", self.steps, self.lr)
@@ -187,9 +186,8 @@ class PretrainSettings:
     # paper: psi first, then phi on the frozen psi | True: both trained together for multi_step.steps,
     # C from the psi being trained (the released code)
     side_by_side: bool = False
-    # auto: bf16 where the device runs it natively (CUDA with bf16, a CPU with
-    # amx_bf16/avx512_bf16: ~3x faster), fp32 elsewhere (emulated bf16 is slower than fp32);
-    # bf16 | none force it
+    # psi's and the autoencoder's precision (phi's: multi_step.autocast): auto = bf16 where the device
+    # runs it natively (CUDA with bf16, a CPU with amx_bf16/avx512_bf16), fp32 elsewhere; bf16 | none force it
     autocast: str | None = "auto"
     log_every: int = 50  # steps between log lines (0: at the end of a stage only)
     checkpoint_every: int = 250  # steps between checkpoints (0: at the end of a stage only)
