@@ -421,8 +421,9 @@ def with_verdicts(text: str, anchor_prefix: str) -> str:
 
 
 #: An inline number: ``<!--n FILE KEY FORMAT-->text<!--/n-->``, FILE relative to docs/, KEY a dotted
-#: path into its JSON (integers index lists; ``KEY/KEY`` is the ratio of two), FORMAT a Python format
-#: spec (``.3f``, ``,.0f``, ``.0%``); the text between the markers is rewritten from the JSON.
+#: path into its JSON (integers index lists; ``KEY/KEY`` is the ratio of two, and each further ``/X``
+#: divides again; a number in place of a KEY is itself, e.g. ``500000/KEY/3600``), FORMAT a Python
+#: format spec (``.3f``, ``,.0f``, ``.0%``); the text between the markers is rewritten from the JSON.
 INLINE = re.compile(r"<!--n (\S+) (\S+) ([^\s-]+)-->(.*?)<!--/n-->")
 #: The pages searched for inline numbers.
 INLINE_PAGES = (DOCS.parent / "README.md", *sorted(DOCS.glob("*.md")))
@@ -439,6 +440,14 @@ def _lookup(data, key: str, source: str) -> float:
     if isinstance(value, (list, tuple)):  # a (mean, standard error) pair: the mean
         value = value[0]
     return value
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _stats(values: list) -> dict:
@@ -479,8 +488,10 @@ def with_numbers(text: str, docs: Path = DOCS) -> str:
         if file not in cache:
             cache[file] = inline_source(docs / file)
         source = f"docs/{file}"
-        parts = [_lookup(cache[file], k, source) for k in key.split("/")]
-        value = parts[0] / parts[1] if len(parts) == 2 else parts[0]
+        parts = [float(k) if _is_number(k) else _lookup(cache[file], k, source) for k in key.split("/")]
+        value = parts[0]
+        for part in parts[1:]:
+            value /= part
         return f"<!--n {file} {key} {spec}-->{value:{spec}}<!--/n-->"
 
     return INLINE.sub(number, text)

@@ -118,8 +118,9 @@ def test_a_fig2_verdict_follows_from_the_aucs():
 
 def test_an_inline_number_is_rewritten_from_its_json(tmp_path):
     """A prose number names its JSON file and key: a stale value is replaced by the file's, a
-    ``KEY/KEY`` is a ratio, a Fig. 2 summary gets the standard errors of each difference, and a key
-    that is not in the file is refused with the key named."""
+    ``KEY/KEY`` is a ratio (and ``600/KEY/KEY`` a literal divided by each), a Fig. 2 summary gets
+    the standard errors of each difference, and a key that is not in the file is refused with the
+    key named."""
     sys.path.insert(0, str(ROOT / "docs"))
     import json
 
@@ -129,12 +130,13 @@ def test_an_inline_number_is_rewritten_from_its_json(tmp_path):
     (tmp_path / "f.json").write_text(json.dumps({"multi_step": {"auc": [0.6, 0.03]}, "none": {"auc": [0.5, 0.04]}}))
     page = (
         "x <!--n r.json a.b.1 .2f-->9.99<!--/n--> y <!--n r.json c/a.b.0 .1f-->0<!--/n--> "
-        "z <!--n f.json lead.multi_step.none .2f-->?<!--/n-->"
+        "z <!--n f.json lead.multi_step.none .2f-->?<!--/n--> w <!--n r.json 600/c/a.b.0 .0f-->0<!--/n-->"
     )
     out = with_numbers(page, docs=tmp_path)
     assert out == (
         "x <!--n r.json a.b.1 .2f-->0.50<!--/n--> y <!--n r.json c/a.b.0 .1f-->32.0<!--/n--> "
         "z <!--n f.json lead.multi_step.none .2f-->2.00<!--/n-->"  # 0.1 / sqrt(0.03^2 + 0.04^2)
+        " w <!--n r.json 600/c/a.b.0 .0f-->300<!--/n-->"  # a literal, divided by each part in turn
     )
     assert with_numbers(out, docs=tmp_path) == out
     with pytest.raises(KeyError, match="'a.x'"):
