@@ -41,6 +41,8 @@ def first_step(curve: list[tuple[int, float]], threshold: float, *, strict: bool
 def plateau(run: Path, left: float = 0.3, reached: float = 0.97) -> dict:
     """The plateau figures of one run folder (see the module docstring)."""
     curve = accuracy_curve(run)
+    if not (run / "config.yaml").exists():
+        raise FileNotFoundError(f"{run / 'config.yaml'} does not exist: is {run} a pretraining run folder?")
     config = yaml.safe_load((run / "config.yaml").read_text())
     single = config.get("single_step", {})
     return {
@@ -71,7 +73,7 @@ def main(argv=None) -> None:
         fig = runs[run.name] = plateau(run, args.left, args.reached)
         print(
             f"{run.name}: left chance at {fig['left_chance']}, {args.reached:g} at {fig['reached']}, "
-            f"{fig['steps']} steps, final {fig['final_accuracy']:.3f} "
+            f"{fig['steps']} steps, final {fig['final_accuracy'] or float('nan'):.3f} "
             f"(lr {fig['lr']}, head {fig['head_inputs']}, forward {fig['forward_coef']}, "
             f"init {fig['encoder']['init']}, seed {fig['seed']}, {fig['grid_size']} x {fig['grid_size']})"
         )
